@@ -1,0 +1,337 @@
+"""Grid Kitchen dynamics: pure, jittable, vmappable `reset` and `step`.
+
+Flat action ids (the Q-network's layout, AGENT.md): 0..7 are the navigation actions
+(objects.Nav); 8 + slot * 8 + b applies interaction b (objects.Interaction) to the
+object shown in patch `slot` of the previous observation.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from roma_jax.env import kitchen
+from roma_jax.env import objects as O
+from roma_jax.env import render
+from roma_jax.env import tasks
+from roma_jax.env.objects import Interaction as I
+from roma_jax.env.objects import ObjType as T
+from roma_jax.env.types import (EnvConfig, EnvParams, EnvState, HELD, NO_PARENT,
+                                Observation, ObjectTable, PITCHES, TimeStep)
+
+_DIRS = jnp.asarray(kitchen.DIRS)
+_PITCH_DEG = jnp.asarray(PITCHES, jnp.float32)
+_NEST_DEPTH = 4  # deepest nesting: slice on a plate in the fridge, or held plate + apple
+HAND_REACH, HAND_Z = 0.3, 1.2
+HELD_SCREEN = (0.5, 0.85, 0.12)  # where a held object appears in the ego image
+
+
+def _tbl(a):
+  return jnp.asarray(a)
+
+
+def agent_xy(config: EnvConfig, cell):
+  return (cell[::-1].astype(jnp.float32) + 0.5) * config.cell_size  # (x, y) from (row, col)
+
+
+def _forward(yaw):
+  d = _DIRS[yaw]
+  return jnp.stack([d[1], d[0]]).astype(jnp.float32)  # (dx, dy) in world x/y
+
+
+def world_positions(config: EnvConfig, o: ObjectTable, agent_cell, yaw):
+  """Positions of all objects, following receptacles (carrying a plate carries the apple).
+
+  Returns (pos [N, 3], held_chain [N]: held or inside the held object, hidden [N]:
+  inside a closed openable receptacle).
+  """
+  hand = jnp.concatenate([agent_xy(config, agent_cell) + HAND_REACH * _forward(yaw),
+                          jnp.array([HAND_Z])])
+  par = jnp.maximum(o.parent, 0)
+  has_par = o.parent >= 0
+  dz = _tbl(O.INNER_DZ)[o.obj_type[par]]
+  closed = _tbl(O.OPENABLE_MASK)[o.obj_type] & ~o.is_open
+  pos = o.base_pos
+  held_chain = o.parent == HELD
+  hidden = jnp.zeros_like(held_chain)
+  for _ in range(_NEST_DEPTH):
+    inner = pos[par] + jnp.concatenate([o.offset, dz[:, None]], axis=1)
+    pos = jnp.where(has_par[:, None], inner,
+                    jnp.where((o.parent == HELD)[:, None],
+                              hand + jnp.concatenate([0.3 * o.offset, jnp.zeros((o.offset.shape[0], 1))], 1),
+                              o.base_pos))
+    held_chain = (o.parent == HELD) | (has_par & held_chain[par])
+    hidden = has_par & (closed[par] | hidden[par])
+  return pos, held_chain, hidden
+
+
+def visibility(config: EnvConfig, params: EnvParams, objects: ObjectTable, agent_cell, yaw,
+               pitch):
+  """Camera-geometry visibility of every object from a pose. Returns a dict of [N] arrays."""
+  pos, held_chain, hidden = world_positions(config, objects, agent_cell, yaw)
+  eye = jnp.concatenate([agent_xy(config, agent_cell), jnp.array([config.eye_height])])
+  d = pos - eye
+  horiz = jnp.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+  dist = jnp.sqrt(horiz ** 2 + d[:, 2] ** 2)
+  fwd = _forward(yaw)
+  right = _forward((yaw + 1) % 4)
+  forward = d[:, :2] @ fwd
+  lateral = d[:, :2] @ right
+  ang_h = jnp.degrees(jnp.arctan2(lateral, forward))
+  elev = jnp.degrees(jnp.arctan2(d[:, 2], horiz))
+  pitch_deg = _PITCH_DEG[pitch]
+  in_fov = (forward > 0) & (jnp.abs(ang_h) <= config.hfov_deg / 2) & (
+      jnp.abs(elev - pitch_deg) <= config.vfov_deg / 2)
+  size = _tbl(O.SIZE)[objects.obj_type]
+  detected = size / jnp.maximum(dist, 1e-3) >= config.detect_threshold
+  # Line of sight: sample the segment in the floor plane, blocked by walls / tall fixtures.
+  ts = (jnp.arange(config.los_samples, dtype=jnp.float32) + 0.5) / config.los_samples
+  pts = eye[None, None, :2] + ts[None, :, None] * d[:, None, :2]          # [N, K, 2]
+  cells = jnp.floor(pts / config.cell_size).astype(jnp.int32)
+  own = jnp.floor(pos[:, :2] / config.cell_size).astype(jnp.int32)
+  rows = jnp.clip(cells[..., 1], 0, kitchen.H - 1)
+  cols = jnp.clip(cells[..., 0], 0, kitchen.W - 1)
+  is_own = (cells[..., 0] == own[:, None, 0]) & (cells[..., 1] == own[:, None, 1])
+  blocked = jnp.any(params.occluder[rows, cols] & ~is_own, axis=1)
+  geometric = in_fov & detected & ~blocked & ~hidden
+  visible = objects.alive & (geometric | held_chain)
+  dist = jnp.where(held_chain, jnp.sqrt(HAND_REACH ** 2 + (config.eye_height - HAND_Z) ** 2), dist)
+  return dict(visible=visible, dist=dist, ang_h=ang_h, elev=elev, pos=pos,
+              held_chain=held_chain, pitch_deg=pitch_deg, eye_xy=eye[:2])
+
+
+def _select_visible(config: EnvConfig, vis: dict):
+  """The N_max nearest visible objects: (indices, mask, distances)."""
+  score = jnp.where(vis["visible"], -vis["dist"], -jnp.inf)
+  top, idx = jax.lax.top_k(score, config.max_visible)
+  mask = top > -jnp.inf
+  return jnp.where(mask, idx, -1).astype(jnp.int32), mask, jnp.where(mask, -top, 0.0)
+
+
+def pose_index(state_cell, yaw, pitch):
+  return ((state_cell[0] * kitchen.W + state_cell[1]) * 4 + yaw) * len(PITCHES) + pitch
+
+
+def observe(config: EnvConfig, params: EnvParams, state: EnvState):
+  """Observation for `state`; also returns the visible slots (stored in the state so
+  that the next action's slot refers to what the agent saw)."""
+  o = state.objects
+  vis = visibility(config, params, o, state.agent_cell, state.yaw, state.pitch)
+  idx, mask, dist = _select_visible(config, vis)
+  j = jnp.maximum(idx, 0)
+  parent = o.parent[j]
+  picked = vis["held_chain"][j]
+  gt = jnp.stack([
+      o.obj_type[j], j, parent, dist, mask, o.is_on[j], o.broken[j], o.liquid[j], o.dirty[j],
+      o.cooked[j], o.sliced[j], o.is_open[j], o.parent[j] == HELD, o.temperature[j]],
+      axis=-1).astype(jnp.float32)
+  gt = jnp.where(mask[:, None], gt, 0.0)
+  x, y = agent_xy(config, state.agent_cell)
+  loc = jnp.stack([x, y, jnp.float32(config.eye_height), _PITCH_DEG[state.pitch],
+                   90.0 * state.yaw.astype(jnp.float32), jnp.float32(0.0)])
+  ego = patches = None
+  if config.pixels:
+    info = _slot_info(config, o, vis, j, mask, dist, picked)
+    patches = render.render_patches(config, params.assets, info)
+    ego = render.render_ego(config, params.assets,
+                            pose_index(state.agent_cell, state.yaw, state.pitch), info)
+  obs = Observation(ego=ego, patches=patches, patch_mask=mask, loc=loc, gt_features=gt,
+                    object_index=idx)
+  return obs, idx, mask, dist
+
+
+def _slot_info(config, o: ObjectTable, vis, j, mask, dist, picked):
+  pos = vis["pos"][j]
+  parent = o.parent[j]
+  par = jnp.maximum(parent, 0)
+  surface = jnp.where(parent >= 0, _tbl(O.SHADE)[o.obj_type[par]], o.surface[j])
+  surface = jnp.where(picked, 200.0, surface)
+  # Which side of the object the camera sees (challenge A): compass direction from
+  # the object to the eye relative to the object's facing.
+  to_eye = vis["eye_xy"][None, :] - pos[:, :2]
+  quadrant = jnp.round(jnp.degrees(jnp.arctan2(to_eye[:, 0], -to_eye[:, 1])) / 90.0)
+  view = (quadrant.astype(jnp.int32) - o.facing[j]) % 4
+  children = (o.parent[None, :] == jnp.where(mask, j, -99)[:, None]) & o.alive[None, :]
+  has_child = jnp.any(children, axis=1)
+  first = jnp.argmax(children, axis=1)
+  size = _tbl(O.SIZE)[o.obj_type[j]]
+  rad = 0.5 * size / jnp.maximum(dist, 1e-3) / np.deg2rad(config.hfov_deg)
+  sx = jnp.where(picked, HELD_SCREEN[0], 0.5 + vis["ang_h"][j] / config.hfov_deg)
+  sy = jnp.where(picked, HELD_SCREEN[1], 0.5 - (vis["elev"][j] - vis["pitch_deg"]) / config.vfov_deg)
+  rad = jnp.where(picked, HELD_SCREEN[2], jnp.maximum(rad, 0.04))
+  return dict(type=o.obj_type[j], view=view, dist=dist, surface=surface, cooked=o.cooked[j],
+              dirty=o.dirty[j], sliced=o.sliced[j], liquid=o.liquid[j], open=o.is_open[j],
+              on=o.is_on[j], child_type=jnp.where(has_child, o.obj_type[first], -1),
+              child_cooked=has_child & o.cooked[first], valid=mask,
+              screen_x=sx, screen_y=sy, screen_r=rad)
+
+
+# ---------------------------------------------------------------------------- reset
+def reset(config: EnvConfig, key, params: EnvParams):
+  k_spawn, k_perm, k_face = jax.random.split(key, 3)
+  o = params.init_objects
+  o = jax.lax.cond(params.randomize, lambda: _randomize(o, params, k_perm, k_face), lambda: o)
+  # Uniform spawn over the floor cells, facing North, pitch 0 (paper App. D.1).
+  flat = params.spawn_mask.reshape(-1)
+  cell = jax.random.categorical(k_spawn, jnp.where(flat, 0.0, -jnp.inf))
+  agent_cell = jnp.stack([cell // kitchen.W, cell % kitchen.W]).astype(jnp.int32)
+  n = config.max_visible
+  state = EnvState(objects=o, agent_cell=agent_cell, yaw=jnp.int32(0),
+                   pitch=jnp.int32(PITCHES.index(0)), held=jnp.int32(-1),
+                   step_count=jnp.int32(0), visible_idx=jnp.full((n,), -1, jnp.int32),
+                   visible_mask=jnp.zeros((n,), bool), visible_dist=jnp.zeros((n,)),
+                   success=jnp.bool_(False))
+  state = state.replace(success=tasks.task_success(params.task_id, o))
+  obs, idx, mask, dist = observe(config, params, state)
+  state = state.replace(visible_idx=idx, visible_mask=mask, visible_dist=dist)
+  ts = TimeStep(observation=obs, reward=jnp.float32(0.0), terminated=jnp.bool_(False),
+                truncated=jnp.bool_(False), final_observation=obs, success=state.success,
+                action_ok=jnp.bool_(True))
+  return state, ts
+
+
+def _randomize(o: ObjectTable, params: EnvParams, k_perm, k_face) -> ObjectTable:
+  """Place every movable object on a distinct random surface spot; slices follow their source."""
+  num_spots = params.spot_pos.shape[0]
+  perm = jax.random.permutation(k_perm, num_spots)
+  rank = jnp.clip(jnp.cumsum(params.movable) - 1, 0, num_spots - 1)
+  spot = perm[rank]
+  mv = params.movable
+  off3 = jnp.concatenate([o.offset, jnp.zeros((o.offset.shape[0], 1))], axis=1)
+  base = jnp.where(mv[:, None], params.spot_pos[spot] + off3, o.base_pos)
+  parent = jnp.where(mv, params.spot_parent[spot], o.parent)
+  surface = jnp.where(mv, params.spot_surface[spot], o.surface)
+  facing = jnp.where(mv, jax.random.randint(k_face, mv.shape, 0, 4), o.facing)
+  src = jnp.maximum(o.slice_of, 0)
+  is_slice = (o.slice_of >= 0) & mv[src]
+  base = jnp.where(is_slice[:, None], base[src] + 0.3 * (off3 - off3[src]), base)
+  parent = jnp.where(is_slice, parent[src], parent)
+  surface = jnp.where(is_slice, surface[src], surface)
+  return o.replace(base_pos=base, parent=parent, surface=surface, facing=facing)
+
+
+# ----------------------------------------------------------------------------- step
+def _navigate(config: EnvConfig, params: EnvParams, state: EnvState, nav):
+  move_dir = jnp.array([0, 2, 1, 3])[jnp.clip(nav, 0, 3)]
+  target = state.agent_cell + _DIRS[(state.yaw + move_dir) % 4]
+  can_move = params.walkable[target[0], target[1]]
+  is_move = nav < 4
+  cell = jnp.where(is_move & can_move, target, state.agent_cell)
+  yaw = jnp.where(nav == O.Nav.RotateRight, (state.yaw + 1) % 4,
+                  jnp.where(nav == O.Nav.RotateLeft, (state.yaw + 3) % 4, state.yaw))
+  top = len(PITCHES) - 1
+  pitch = jnp.where(nav == O.Nav.LookUp, jnp.minimum(state.pitch + 1, top),
+                    jnp.where(nav == O.Nav.LookDown, jnp.maximum(state.pitch - 1, 0), state.pitch))
+  ok = jnp.where(is_move, can_move,
+                 jnp.where(nav >= 6, pitch != state.pitch, True))
+  return state.replace(agent_cell=cell, yaw=yaw, pitch=pitch), ok
+
+
+def _interact(config: EnvConfig, state: EnvState, slot, inter):
+  """Applies interaction `inter` to the object in patch `slot`; failures change nothing."""
+  o = state.objects
+  n = o.alive.shape[0]
+  t = jnp.maximum(state.visible_idx[slot], 0)
+  tt = o.obj_type[t]
+  reach = state.visible_mask[slot] & (state.visible_dist[slot] <= config.interact_distance)
+  reach = reach & o.alive[t]
+  h = jnp.maximum(state.held, 0)
+  holding = state.held >= 0
+  ht = o.obj_type[h]
+  ar = jnp.arange(n)
+  # Is t the held object or inside it (cannot put something into itself)?
+  _, held_chain, _ = world_positions(config, o, state.agent_cell, state.yaw)
+  n_children = jnp.sum(o.alive & (o.parent == t))
+  in_basin = (o.parent[t] >= 0) & (o.obj_type[jnp.maximum(o.parent[t], 0)] == T.SinkBasin)
+
+  ok = jnp.stack([
+      reach & ~holding & _tbl(O.PICKUPABLE_MASK)[tt],                               # Pickup
+      reach & holding & _tbl(O.RECEPTACLE_MASK)[tt] & _tbl(O.ACCEPTS)[tt, ht]
+      & (n_children < _tbl(O.CAPACITY)[tt]) & (~_tbl(O.OPENABLE_MASK)[tt] | o.is_open[t])
+      & ~held_chain[t],                                                             # Put
+      reach & _tbl(O.OPENABLE_MASK)[tt] & ~o.is_open[t],                            # Open
+      reach & _tbl(O.OPENABLE_MASK)[tt] & o.is_open[t],                             # Close
+      reach & _tbl(O.TOGGLEABLE_MASK)[tt] & ~o.is_on[t],                            # ToggleOn
+      reach & _tbl(O.TOGGLEABLE_MASK)[tt] & o.is_on[t],                             # ToggleOff
+      reach & holding & (ht == T.Knife) & _tbl(O.SLICEABLE_MASK)[tt],               # Slice
+      reach & _tbl(O.FILLABLE_MASK)[tt] & (o.liquid[t] == O.LIQUID_NONE) & in_basin,  # Fill
+  ])[inter]
+  is_t = (ar == t) & ok
+  is_i = lambda b: is_t & (inter == b)
+  parent = jnp.where(is_i(I.Pickup), HELD, o.parent)
+  parent = jnp.where((ar == h) & holding & ok & (inter == I.Put), t, parent)
+  held = jnp.where(ok & (inter == I.Pickup), t, jnp.where(ok & (inter == I.Put), -1, state.held))
+  is_open = jnp.where(is_i(I.Open), True, jnp.where(is_i(I.Close), False, o.is_open))
+  is_on = jnp.where(is_i(I.ToggleOn), True, jnp.where(is_i(I.ToggleOff), False, o.is_on))
+  liquid = jnp.where(is_i(I.Fill), O.LIQUID_WATER, o.liquid)
+  # Slice: the target dies and its pre-allocated slices appear where it was (one-way).
+  slicing = ok & (inter == I.Slice)
+  new_slice = slicing & (o.slice_of == t)
+  alive = jnp.where(new_slice, True, jnp.where(slicing & (ar == t), False, o.alive))
+  parent = jnp.where(new_slice, o.parent[t], parent)
+  surface = jnp.where(new_slice, o.surface[t], o.surface)
+  cooked = jnp.where(new_slice, o.cooked[t], o.cooked)
+  temperature = jnp.where(new_slice, o.temperature[t], o.temperature)
+  o = o.replace(parent=parent, is_open=is_open, is_on=is_on, liquid=liquid, alive=alive,
+                surface=surface, cooked=cooked, temperature=temperature)
+  return state.replace(objects=o, held=held), ok
+
+
+def _ancestors(o: ObjectTable, depth: int = 3):
+  out, cur = [], o.parent
+  for _ in range(depth):
+    valid = cur >= 0
+    out.append((jnp.maximum(cur, 0), valid))
+    cur = jnp.where(valid, o.parent[jnp.maximum(cur, 0)], NO_PARENT)
+  return out
+
+
+def apply_context_rules(o: ObjectTable) -> ObjectTable:
+  """Every step: appliances act on what they contain (ENVIRONMENT.md, context rules)."""
+  n = o.alive.shape[0]
+  typ = o.obj_type
+  ctrl_on = o.alive & o.is_on & (o.controls >= 0)
+  controlled_on = jnp.zeros(n, bool).at[jnp.where(ctrl_on, o.controls, n)].set(True, mode="drop")
+  heat = o.alive & (((typ == T.Toaster) & o.is_on)
+                    | ((typ == T.StoveBurner) & controlled_on)
+                    | ((typ == T.Microwave) & o.is_on & ~o.is_open))
+  fridge = o.alive & (typ == T.Fridge)
+  anc = _ancestors(o)
+  in_heat = jnp.zeros(n, bool)
+  in_fridge = jnp.zeros(n, bool)
+  for a, valid in anc:
+    in_heat |= valid & heat[a]
+    in_fridge |= valid & fridge[a]
+  cooked = o.cooked | (in_heat & _tbl(O.COOKABLE_MASK)[typ])
+  temperature = jnp.where(in_heat, O.HOT, jnp.where(in_fridge, O.COLD, o.temperature))
+  p, pv = anc[0]
+  coffee = pv & (typ[p] == T.CoffeeMachine) & o.is_on[p] & ((typ == T.Mug) | (typ == T.Cup))
+  washing = pv & (typ[p] == T.SinkBasin) & controlled_on[p]
+  liquid = jnp.where(coffee, O.LIQUID_COFFEE, o.liquid)
+  liquid = jnp.where(washing & _tbl(O.FILLABLE_MASK)[typ] & (liquid == O.LIQUID_NONE),
+                     O.LIQUID_WATER, liquid)
+  dirty = o.dirty & ~(washing & _tbl(O.DIRTYABLE_MASK)[typ])
+  return o.replace(cooked=cooked, temperature=temperature, liquid=liquid, dirty=dirty)
+
+
+def step(config: EnvConfig, key, state: EnvState, action, params: EnvParams):
+  del key  # Grid Kitchen's dynamics are deterministic; the key keeps the API uniform.
+  action = jnp.asarray(action, jnp.int32)
+  is_nav = action < O.NUM_NAV
+  slot = jnp.clip((action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, config.max_visible - 1)
+  inter = jnp.clip((action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, O.NUM_INTERACTIONS - 1)
+  nav_state, nav_ok = _navigate(config, params, state, action)
+  int_state, int_ok = _interact(config, state, slot, inter)
+  new = jax.tree.map(lambda a, b: jnp.where(is_nav, a, b), nav_state, int_state)
+  ok = jnp.where(is_nav, nav_ok, int_ok)
+  objects = apply_context_rules(new.objects)
+  success = tasks.task_success(params.task_id, objects)
+  new = new.replace(objects=objects, step_count=state.step_count + 1, success=success)
+  obs, idx, mask, dist = observe(config, params, new)
+  new = new.replace(visible_idx=idx, visible_mask=mask, visible_dist=dist)
+  terminated = success
+  truncated = (new.step_count >= config.max_steps) & ~terminated
+  reward = jnp.where(success, config.success_reward, config.step_penalty).astype(jnp.float32)
+  ts = TimeStep(observation=obs, reward=reward, terminated=terminated, truncated=truncated,
+                final_observation=obs, success=success, action_ok=ok)
+  return new, ts

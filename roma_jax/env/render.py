@@ -1,0 +1,191 @@
+"""Procedural, deterministic rendering: a sprite atlas per type with 4 view sprites and
+3 distance scales, surface backgrounds, state overlays, content miniatures (challenge C),
+the egocentric image, and a bird's-eye RGB picture for humans.
+
+The atlas is made once with NumPy from a fixed seed; at run time a patch is two tile
+gathers plus element-wise compositing, which keeps 1024 parallel environments fast.
+"""
+from __future__ import annotations
+
+import numpy as np
+import jax
+import jax.numpy as jnp
+
+from roma_jax.env import kitchen
+from roma_jax.env import objects as O
+from roma_jax.env.types import EnvConfig, RenderAssets, PITCHES
+
+NUM_VIEWS = 4
+SCALES = (1.0, 0.75, 0.5)      # object extent inside its patch, near -> far
+SCALE_DIST = (1.0, 2.0)        # distance thresholds (m) between scales
+MINI_SCALE = 0.45
+# Shape family per type: 0 ellipse, 1 box, 2 ring, 3 diamond, 4 rounded box, 5 cross.
+_SHAPE = {t: int(t) % 6 for t in O.ObjType}
+
+
+def _sprite(t: int, view: int, scale: float, p: int) -> np.ndarray:
+  """Grey sprite of type t seen from `view` (0 front, 1 left, 2 back, 3 right); 0 = transparent."""
+  rng = np.random.default_rng(1000 + t)       # per-type texture, fixed
+  freqs = rng.uniform(1.0, 4.0, size=(3, 2))
+  phases = rng.uniform(0, 2 * np.pi, size=3)
+  v = (np.arange(p) + 0.5) / p * 2 - 1
+  yy, xx = np.meshgrid(v, v, indexing="ij")
+  # Side views are narrower, the back view is mirrored and shifted: challenge A.
+  aspect = (1.0, 0.6, 0.9, 0.6)[view]
+  mirror = -1.0 if view == 2 else 1.0
+  x = mirror * xx / (scale * aspect)
+  y = yy / scale
+  shape = _SHAPE[O.ObjType(t)]
+  if shape == 0:
+    inside = x ** 2 + y ** 2 < 0.85
+  elif shape == 1:
+    inside = (np.abs(x) < 0.8) & (np.abs(y) < 0.7)
+  elif shape == 2:
+    rr = x ** 2 + y ** 2
+    inside = (rr < 0.85) & (rr > 0.2)
+  elif shape == 3:
+    inside = np.abs(x) + np.abs(y) < 0.95
+  elif shape == 4:
+    inside = (np.abs(x) ** 3 + np.abs(y) ** 3) < 0.6
+  else:
+    inside = ((np.abs(x) < 0.3) & (np.abs(y) < 0.9)) | ((np.abs(x) < 0.9) & (np.abs(y) < 0.3))
+  tex = sum(np.sin(freqs[k, 0] * np.pi * x + freqs[k, 1] * np.pi * y + phases[k] + view)
+            for k in range(3)) / 3.0
+  # A view-dependent feature (handle, label...) on one side of the object.
+  feature = (np.abs(x - (0.55, -0.2, -0.55, 0.2)[view]) < 0.15) & (np.abs(y) < 0.3)
+  grey = O.SHADE[t] * (0.75 + 0.25 * tex) + np.where(feature, 60.0, 0.0)
+  return np.where(inside, np.clip(grey, 1, 255), 0).astype(np.uint8)
+
+
+def make_assets(config: EnvConfig) -> RenderAssets:
+  p = config.patch_size
+  atlas = np.stack([_sprite(t, v, s, p) for t in range(O.NUM_TYPES)
+                    for v in range(NUM_VIEWS) for s in SCALES])
+  mini = np.zeros((O.NUM_TYPES, p, p), np.uint8)
+  for t in range(O.NUM_TYPES):
+    small = _sprite(t, 0, MINI_SCALE, p)
+    # Shift the miniature down a little: contents sit inside / on top of the receptacle.
+    shift = p // 8
+    mini[t, shift:] = small[: p - shift]
+  ego_bg = kitchen.ego_backgrounds(config.ego_size, config.hfov_deg, config.vfov_deg,
+                                   config.eye_height, config.cell_size, PITCHES)
+  return RenderAssets(atlas=jnp.asarray(atlas), mini=jnp.asarray(mini),
+                      ego_bg=jnp.asarray(ego_bg))
+
+
+def _overlay_masks(p: int):
+  v = (np.arange(p) + 0.5) / p
+  yy, xx = np.meshgrid(v, v, indexing="ij")
+  rng = np.random.default_rng(7)
+  return dict(
+      bottom=yy > 0.62,                                   # liquid level
+      light=(xx > 0.78) & (yy < 0.22),                    # "on" indicator
+      door=xx < 0.3,                                      # open door shows a dark interior
+      speckle=rng.random((p, p)) < 0.3,                   # dirt
+      cut=np.abs(xx - yy) < 0.08,                         # slice cut line
+      shade=0.85 + 0.3 * yy,                              # vertical shading of the background
+  )
+
+
+def render_patches(config: EnvConfig, assets: RenderAssets, info: dict) -> jnp.ndarray:
+  """uint8 [N_max, P, P, 1] patches from per-slot render info (see core._slot_info)."""
+  p = config.patch_size
+  m = {k: jnp.asarray(v) for k, v in _overlay_masks(p).items()}
+  scale = jnp.searchsorted(jnp.asarray(SCALE_DIST), info["dist"])
+  tile = (info["type"] * NUM_VIEWS + info["view"]) * len(SCALES) + scale
+  sprite = assets.atlas[tile].astype(jnp.float32)               # [N, P, P]
+  alpha = sprite > 0
+  bg = info["surface"][:, None, None] * m["shade"][None]
+  obj = sprite
+  obj = jnp.where(info["cooked"][:, None, None], obj * 0.55, obj)
+  obj = jnp.where(info["dirty"][:, None, None] & m["speckle"], obj * 0.45, obj)
+  obj = jnp.where(info["sliced"][:, None, None] & m["cut"], 250.0, obj)
+  liquid = info["liquid"][:, None, None]
+  obj = jnp.where((liquid > 0) & m["bottom"], jnp.where(liquid == O.LIQUID_WATER, 235.0, 25.0), obj)
+  obj = jnp.where(info["open"][:, None, None] & m["door"], 15.0, obj)
+  img = jnp.where(alpha, obj, bg)
+  # Miniature of the first content (e.g. the bread slice inside the toaster).
+  has_child = info["child_type"] >= 0
+  mini = assets.mini[jnp.maximum(info["child_type"], 0)].astype(jnp.float32)
+  mini = jnp.where(info["child_cooked"][:, None, None], mini * 0.55, mini)
+  img = jnp.where(has_child[:, None, None] & (mini > 0), mini, img)
+  img = jnp.where(info["on"][:, None, None] & m["light"], 255.0, img)
+  img = jnp.where(info["valid"][:, None, None], img, 0.0)
+  return jnp.clip(img, 0, 255).astype(jnp.uint8)[..., None]
+
+
+def render_ego(config: EnvConfig, assets: RenderAssets, pose_index, info: dict) -> jnp.ndarray:
+  """uint8 [E, E, 1]: the static kitchen for this pose with the visible objects drawn
+  as discs (nearest on top) of their type's shade and state."""
+  e = config.ego_size
+  bg = assets.ego_bg[pose_index].astype(jnp.float32)
+  grid = (jnp.arange(e, dtype=jnp.float32) + 0.5)
+  sx, sy, rad = info["screen_x"] * e, info["screen_y"] * e, info["screen_r"] * e
+  d2 = (grid[None, None, :] - sx[:, None, None]) ** 2 + (grid[None, :, None] - sy[:, None, None]) ** 2
+  cover = (d2 <= rad[:, None, None] ** 2) & info["valid"][:, None, None]     # [N, E, E]
+  first = jnp.argmax(cover, axis=0)                                          # nearest covering slot
+  any_cover = jnp.any(cover, axis=0)
+  shade = jnp.asarray(O.SHADE)[info["type"]]
+  shade = jnp.where(info["cooked"], shade * 0.55, shade)
+  shade = jnp.where(info["on"], jnp.minimum(shade + 50.0, 255.0), shade)
+  img = jnp.where(any_cover, shade[first], bg)
+  return jnp.clip(img, 0, 255).astype(jnp.uint8)[..., None]
+
+
+# ------------------------------------------------------------------- bird's-eye view
+_TYPE_COLOURS = np.array([[(37 * t) % 200 + 40, (91 * t) % 200 + 40, (151 * t) % 200 + 40]
+                          for t in range(O.NUM_TYPES)], np.uint8)
+_CELL_COLOURS = {".": (225, 215, 195), "#": (70, 70, 70), "F": (200, 220, 235),
+                 "c": (160, 130, 100), "M": (160, 130, 100), "O": (160, 130, 100),
+                 "T": (160, 130, 100), "S": (120, 150, 190), "G": (90, 110, 90),
+                 "|": (90, 90, 90), "D": (140, 100, 60), "K": (60, 60, 60)}
+
+
+def birdseye(state, params, config: EnvConfig, cell_px: int = 24) -> np.ndarray:
+  """Human-readable RGB uint8 picture of the kitchen (host-side NumPy)."""
+  from roma_jax.env import core
+  s = jax.device_get(state)
+  pos = np.asarray(core.world_positions(config, state.objects, state.agent_cell, state.yaw)[0])
+  vis_idx = np.asarray(s.visible_idx)[np.asarray(s.visible_mask)]
+  h, w = kitchen.H * cell_px, kitchen.W * cell_px
+  img = np.zeros((h, w, 3), np.uint8)
+  for r in range(kitchen.H):
+    for c in range(kitchen.W):
+      img[r * cell_px:(r + 1) * cell_px, c * cell_px:(c + 1) * cell_px] = _CELL_COLOURS[
+          kitchen.cell_char(r, c)]
+      img[r * cell_px, c * cell_px:(c + 1) * cell_px] = 180
+      img[r * cell_px:(r + 1) * cell_px, c * cell_px] = 180
+  scale = cell_px / config.cell_size
+  objs = s.objects
+  for i in np.nonzero(np.asarray(objs.alive))[0]:
+    x, y = pos[i, 0] * scale, pos[i, 1] * scale
+    half = max(2, int(O.SIZE[objs.obj_type[i]] * scale * 0.35))
+    if objs.parent[i] == -2:
+      half = max(2, half // 2)
+    y0, y1 = int(max(0, y - half)), int(min(h, y + half))
+    x0, x1 = int(max(0, x - half)), int(min(w, x + half))
+    img[y0:y1, x0:x1] = _TYPE_COLOURS[objs.obj_type[i]]
+    if i in vis_idx:  # outline what the agent currently sees
+      img[y0:y1, [x0, max(x0, x1 - 1)]] = (255, 255, 0)
+      img[[y0, max(y0, y1 - 1)], x0:x1] = (255, 255, 0)
+  # Agent: a triangle pointing along its yaw, and its field of view.
+  r, c = np.asarray(s.agent_cell)
+  cy, cx = (r + 0.5) * cell_px, (c + 0.5) * cell_px
+  yaw = np.deg2rad(90.0 * int(s.yaw))
+  fwd = np.array([np.sin(yaw), -np.cos(yaw)])
+  for t in np.linspace(0, 3 * cell_px, 60):
+    for side in (-1, 1):
+      a = yaw + side * np.deg2rad(config.hfov_deg / 2)
+      px, py = cx + t * np.sin(a), cy - t * np.cos(a)
+      if 0 <= px < w and 0 <= py < h:
+        img[int(py), int(px)] = (255, 60, 60)
+  yy, xx = np.mgrid[0:h, 0:w]
+  rel = np.stack([xx - cx, yy - cy], -1)
+  along = rel @ fwd
+  across = rel @ np.array([-fwd[1], fwd[0]])
+  tri = (along > -cell_px * 0.35) & (along < cell_px * 0.4) & (
+      np.abs(across) < (cell_px * 0.4 - along) * 0.6)
+  img[tri] = (220, 30, 30)
+  if int(s.held) >= 0:
+    img[int(cy) - 3:int(cy) + 3, int(cx) - 3:int(cx) + 3] = _TYPE_COLOURS[objs.obj_type[int(s.held)]]
+  return img
