@@ -317,13 +317,16 @@ def apply_context_rules(o: ObjectTable) -> ObjectTable:
 def step(config: EnvConfig, key, state: EnvState, action, params: EnvParams):
   del key  # Grid Kitchen's dynamics are deterministic; the key keeps the API uniform.
   action = jnp.asarray(action, jnp.int32)
+  # Ids outside [0, num_actions) cannot raise under jit: they are a failed no-op step.
+  in_range = (action >= 0) & (action < config.num_actions)
   is_nav = action < O.NUM_NAV
   slot = jnp.clip((action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, config.max_visible - 1)
   inter = jnp.clip((action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, O.NUM_INTERACTIONS - 1)
   nav_state, nav_ok = _navigate(config, params, state, action)
   int_state, int_ok = _interact(config, state, slot, inter)
-  new = jax.tree.map(lambda a, b: jnp.where(is_nav, a, b), nav_state, int_state)
-  ok = jnp.where(is_nav, nav_ok, int_ok)
+  new = jax.tree.map(lambda a, b, c: jnp.where(in_range, jnp.where(is_nav, a, b), c),
+                     nav_state, int_state, state)
+  ok = in_range & jnp.where(is_nav, nav_ok, int_ok)
   objects = apply_context_rules(new.objects)
   success = tasks.task_success(params.task_id, objects)
   new = new.replace(objects=objects, step_count=state.step_count + 1, success=success)

@@ -7,6 +7,8 @@ gathers plus element-wise compositing, which keeps 1024 parallel environments fa
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import jax
 import jax.numpy as jnp
@@ -141,11 +143,20 @@ _CELL_COLOURS = {".": (225, 215, 195), "#": (70, 70, 70), "F": (200, 220, 235),
                  "|": (90, 90, 90), "D": (140, 100, 60), "K": (60, 60, 60)}
 
 
+def _jit_positions(config, objects, cell, yaw):
+  return _positions_fn(config)(objects, cell, yaw)
+
+
+@functools.lru_cache(maxsize=None)
+def _positions_fn(config):
+  from roma_jax.env import core
+  return jax.jit(functools.partial(core.world_positions, config))
+
+
 def birdseye(state, params, config: EnvConfig, cell_px: int = 24) -> np.ndarray:
   """Human-readable RGB uint8 picture of the kitchen (host-side NumPy)."""
-  from roma_jax.env import core
   s = jax.device_get(state)
-  pos = np.asarray(core.world_positions(config, state.objects, state.agent_cell, state.yaw)[0])
+  pos = np.asarray(_jit_positions(config, state.objects, state.agent_cell, state.yaw)[0])
   vis_idx = np.asarray(s.visible_idx)[np.asarray(s.visible_mask)]
   h, w = kitchen.H * cell_px, kitchen.W * cell_px
   img = np.zeros((h, w, 3), np.uint8)
