@@ -14,10 +14,11 @@ from roma_jax.env import kitchen
 from roma_jax.env import objects as O
 from roma_jax.env import render
 from roma_jax.env import tasks
+from roma_jax.env.jax_utils import first_true
 from roma_jax.env.objects import Interaction as I
 from roma_jax.env.objects import ObjType as T
 from roma_jax.env.types import (EnvConfig, EnvParams, EnvState, HELD, NO_PARENT,
-                                Observation, ObjectTable, PITCHES, TimeStep)
+                                Observation, ObjectTable, PITCHES, ResetCache, TimeStep)
 
 _DIRS = jnp.asarray(kitchen.DIRS)
 _PITCH_DEG = jnp.asarray(PITCHES, jnp.float32)
@@ -45,24 +46,27 @@ def world_positions(config: EnvConfig, o: ObjectTable, agent_cell, yaw):
   Returns (pos [N, 3], held_chain [N]: held or inside the held object, hidden [N]:
   inside a closed openable receptacle).
   """
+  n = o.parent.shape[0]
   hand = jnp.concatenate([agent_xy(config, agent_cell) + HAND_REACH * _forward(yaw),
                           jnp.array([HAND_Z])])
   par = jnp.maximum(o.parent, 0)
-  has_par = o.parent >= 0
-  dz = _tbl(O.INNER_DZ)[o.obj_type[par]]
-  closed = _tbl(O.OPENABLE_MASK)[o.obj_type] & ~o.is_open
-  pos = o.base_pos
-  held_chain = o.parent == HELD
-  hidden = jnp.zeros_like(held_chain)
+  has_par = (o.parent >= 0)[:, None]
+  is_held = (o.parent == HELD)[:, None]
+  closed = (_tbl(O.OPENABLE_MASK)[o.obj_type] & ~o.is_open).astype(jnp.float32)
+  # Per-object constants of the recursion, gathered once: (offset x, y, dz, closed).
+  step_const = jnp.concatenate([o.offset, _tbl(O.INNER_DZ)[o.obj_type][:, None],
+                                closed[:, None]], axis=1)[par]
+  own = jnp.where(is_held, hand + jnp.concatenate([0.3 * o.offset, jnp.zeros((n, 1))], 1),
+                  o.base_pos)
+  # carry = (x, y, z, held_chain, hidden); one stacked gather per nesting level.
+  carry = jnp.concatenate([own, is_held.astype(jnp.float32), jnp.zeros((n, 1))], axis=1)
   for _ in range(_NEST_DEPTH):
-    inner = pos[par] + jnp.concatenate([o.offset, dz[:, None]], axis=1)
-    pos = jnp.where(has_par[:, None], inner,
-                    jnp.where((o.parent == HELD)[:, None],
-                              hand + jnp.concatenate([0.3 * o.offset, jnp.zeros((o.offset.shape[0], 1))], 1),
-                              o.base_pos))
-    held_chain = (o.parent == HELD) | (has_par & held_chain[par])
-    hidden = has_par & (closed[par] | hidden[par])
-  return pos, held_chain, hidden
+    up = carry[par]
+    inner = jnp.concatenate([up[:, :3] + step_const[:, :3], up[:, 3:4],
+                             jnp.maximum(step_const[:, 3:4], up[:, 4:5])], axis=1)
+    carry = jnp.where(has_par, inner, jnp.concatenate(
+        [own, is_held.astype(jnp.float32), jnp.zeros((n, 1))], axis=1))
+  return carry[:, :3], carry[:, 3] > 0, carry[:, 4] > 0
 
 
 def visibility(config: EnvConfig, params: EnvParams, objects: ObjectTable, agent_cell, yaw,
@@ -84,16 +88,12 @@ def visibility(config: EnvConfig, params: EnvParams, objects: ObjectTable, agent
       jnp.abs(elev - pitch_deg) <= config.vfov_deg / 2)
   size = _tbl(O.SIZE)[objects.obj_type]
   detected = size / jnp.maximum(dist, 1e-3) >= config.detect_threshold
-  # Line of sight: sample the segment in the floor plane, blocked by walls / tall fixtures.
-  ts = (jnp.arange(config.los_samples, dtype=jnp.float32) + 0.5) / config.los_samples
-  pts = eye[None, None, :2] + ts[None, :, None] * d[:, None, :2]          # [N, K, 2]
-  cells = jnp.floor(pts / config.cell_size).astype(jnp.int32)
-  own = jnp.floor(pos[:, :2] / config.cell_size).astype(jnp.int32)
-  rows = jnp.clip(cells[..., 1], 0, kitchen.H - 1)
-  cols = jnp.clip(cells[..., 0], 0, kitchen.W - 1)
-  is_own = (cells[..., 0] == own[:, None, 0]) & (cells[..., 1] == own[:, None, 1])
-  blocked = jnp.any(params.occluder[rows, cols] & ~is_own, axis=1)
-  geometric = in_fov & detected & ~blocked & ~hidden
+  # Line of sight between cell centres, precomputed (walls and tall fixtures block it).
+  obj_cell = jnp.floor(pos[:, :2] / config.cell_size).astype(jnp.int32)
+  obj_flat = (jnp.clip(obj_cell[:, 1], 0, kitchen.H - 1) * kitchen.W
+              + jnp.clip(obj_cell[:, 0], 0, kitchen.W - 1))
+  clear = params.line_of_sight[agent_cell[0] * kitchen.W + agent_cell[1]][obj_flat]
+  geometric = in_fov & detected & clear & ~hidden
   visible = objects.alive & (geometric | held_chain)
   dist = jnp.where(held_chain, jnp.sqrt(HAND_REACH ** 2 + (config.eye_height - HAND_Z) ** 2), dist)
   return dict(visible=visible, dist=dist, ang_h=ang_h, elev=elev, pos=pos,
@@ -112,6 +112,23 @@ def pose_index(state_cell, yaw, pitch):
   return ((state_cell[0] * kitchen.W + state_cell[1]) * 4 + yaw) * len(PITCHES) + pitch
 
 
+# Columns of the per-object table gathered once per observation (one stacked gather).
+_COLS = ("type", "index", "parent", "on", "broken", "liquid", "dirty", "cooked", "sliced",
+         "open", "held", "temperature", "facing", "surface", "alive", "x", "y", "ang_h",
+         "elev", "held_chain")
+_C = {name: i for i, name in enumerate(_COLS)}
+
+
+def _object_rows(o: ObjectTable, vis) -> jnp.ndarray:
+  n = o.obj_type.shape[0]
+  f = lambda a: a.astype(jnp.float32)
+  return jnp.stack([
+      f(o.obj_type), f(jnp.arange(n)), f(o.parent), f(o.is_on), f(o.broken), f(o.liquid),
+      f(o.dirty), f(o.cooked), f(o.sliced), f(o.is_open), f(o.parent == HELD),
+      f(o.temperature), f(o.facing), o.surface, f(o.alive), vis["pos"][:, 0], vis["pos"][:, 1],
+      vis["ang_h"], vis["elev"], f(vis["held_chain"])], axis=1)
+
+
 def observe(config: EnvConfig, params: EnvParams, state: EnvState):
   """Observation for `state`; also returns the visible slots (stored in the state so
   that the next action's slot refers to what the agent saw)."""
@@ -119,19 +136,19 @@ def observe(config: EnvConfig, params: EnvParams, state: EnvState):
   vis = visibility(config, params, o, state.agent_cell, state.yaw, state.pitch)
   idx, mask, dist = _select_visible(config, vis)
   j = jnp.maximum(idx, 0)
-  parent = o.parent[j]
-  picked = vis["held_chain"][j]
-  gt = jnp.stack([
-      o.obj_type[j], j, parent, dist, mask, o.is_on[j], o.broken[j], o.liquid[j], o.dirty[j],
-      o.cooked[j], o.sliced[j], o.is_open[j], o.parent[j] == HELD, o.temperature[j]],
-      axis=-1).astype(jnp.float32)
+  table = _object_rows(o, vis)
+  rows = table[j]                                   # [N_max, len(_COLS)]
+  c = lambda name: rows[:, _C[name]]
+  gt = jnp.stack([c("type"), c("index"), c("parent"), dist, mask.astype(jnp.float32), c("on"),
+                  c("broken"), c("liquid"), c("dirty"), c("cooked"), c("sliced"), c("open"),
+                  c("held"), c("temperature")], axis=1)   # paper App. C.2, features 1-14
   gt = jnp.where(mask[:, None], gt, 0.0)
   x, y = agent_xy(config, state.agent_cell)
   loc = jnp.stack([x, y, jnp.float32(config.eye_height), _PITCH_DEG[state.pitch],
                    90.0 * state.yaw.astype(jnp.float32), jnp.float32(0.0)])
   ego = patches = None
   if config.pixels:
-    info = _slot_info(config, o, vis, j, mask, dist, picked)
+    info = _slot_info(config, o, table, rows, vis, j, mask, dist)
     patches = render.render_patches(config, params.assets, info)
     ego = render.render_ego(config, params.assets,
                             pose_index(state.agent_cell, state.yaw, state.pitch), info)
@@ -140,29 +157,38 @@ def observe(config: EnvConfig, params: EnvParams, state: EnvState):
   return obs, idx, mask, dist
 
 
-def _slot_info(config, o: ObjectTable, vis, j, mask, dist, picked):
-  pos = vis["pos"][j]
-  parent = o.parent[j]
-  par = jnp.maximum(parent, 0)
-  surface = jnp.where(parent >= 0, _tbl(O.SHADE)[o.obj_type[par]], o.surface[j])
+def _slot_info(config, o: ObjectTable, table, rows, vis, j, mask, dist):
+  col = lambda name: rows[:, _C[name]]
+  typ = col("type").astype(jnp.int32)
+  parent = col("parent").astype(jnp.int32)
+  picked = col("held_chain") > 0
+  is_open = col("open") > 0
+  # Background: the supporting receptacle's shade, the hand, or the resting surface.
+  parent_type = jnp.take(o.obj_type, jnp.maximum(parent, 0))
+  surface = jnp.where(parent >= 0, _tbl(O.SHADE)[parent_type], col("surface"))
   surface = jnp.where(picked, 200.0, surface)
   # Which side of the object the camera sees (challenge A): compass direction from
   # the object to the eye relative to the object's facing.
-  to_eye = vis["eye_xy"][None, :] - pos[:, :2]
+  to_eye = vis["eye_xy"][None, :] - jnp.stack([col("x"), col("y")], axis=1)
   quadrant = jnp.round(jnp.degrees(jnp.arctan2(to_eye[:, 0], -to_eye[:, 1])) / 90.0)
-  view = (quadrant.astype(jnp.int32) - o.facing[j]) % 4
-  children = (o.parent[None, :] == jnp.where(mask, j, -99)[:, None]) & o.alive[None, :]
+  view = (quadrant.astype(jnp.int32) - col("facing").astype(jnp.int32)) % 4
+  # A closed fridge / microwave hides its contents: no miniature is drawn for them.
+  closed = _tbl(O.OPENABLE_MASK)[typ] & ~is_open
+  shows = jnp.where(mask & ~closed, j, -99)
+  children = (o.parent[None, :] == shows[:, None]) & o.alive[None, :]
   has_child = jnp.any(children, axis=1)
-  first = jnp.argmax(children, axis=1)
-  size = _tbl(O.SIZE)[o.obj_type[j]]
+  child = table[first_true(children, axis=1)]
+  size = _tbl(O.SIZE)[typ]
   rad = 0.5 * size / jnp.maximum(dist, 1e-3) / np.deg2rad(config.hfov_deg)
-  sx = jnp.where(picked, HELD_SCREEN[0], 0.5 + vis["ang_h"][j] / config.hfov_deg)
-  sy = jnp.where(picked, HELD_SCREEN[1], 0.5 - (vis["elev"][j] - vis["pitch_deg"]) / config.vfov_deg)
+  sx = jnp.where(picked, HELD_SCREEN[0], 0.5 + col("ang_h") / config.hfov_deg)
+  sy = jnp.where(picked, HELD_SCREEN[1],
+                 0.5 - (col("elev") - vis["pitch_deg"]) / config.vfov_deg)
   rad = jnp.where(picked, HELD_SCREEN[2], jnp.maximum(rad, 0.04))
-  return dict(type=o.obj_type[j], view=view, dist=dist, surface=surface, cooked=o.cooked[j],
-              dirty=o.dirty[j], sliced=o.sliced[j], liquid=o.liquid[j], open=o.is_open[j],
-              on=o.is_on[j], child_type=jnp.where(has_child, o.obj_type[first], -1),
-              child_cooked=has_child & o.cooked[first], valid=mask,
+  return dict(type=typ, view=view, dist=dist, surface=surface, cooked=col("cooked") > 0,
+              dirty=col("dirty") > 0, sliced=col("sliced") > 0,
+              liquid=col("liquid").astype(jnp.int32), open=is_open, on=col("on") > 0,
+              child_type=jnp.where(has_child, child[:, _C["type"]].astype(jnp.int32), -1),
+              child_cooked=has_child & (child[:, _C["cooked"]] > 0), valid=mask,
               screen_x=sx, screen_y=sy, screen_r=rad)
 
 
@@ -172,8 +198,11 @@ def reset(config: EnvConfig, key, params: EnvParams):
   o = params.init_objects
   o = jax.lax.cond(params.randomize, lambda: _randomize(o, params, k_perm, k_face), lambda: o)
   # Uniform spawn over the floor cells, facing North, pitch 0 (paper App. D.1).
+  # One uniform draw picks the k-th floor cell (categorical's per-cell Gumbel draws are slow).
   flat = params.spawn_mask.reshape(-1)
-  cell = jax.random.categorical(k_spawn, jnp.where(flat, 0.0, -jnp.inf))
+  count = jnp.cumsum(flat)
+  k = jax.random.randint(k_spawn, (), 0, count[-1])
+  cell = jnp.sum(count <= k)
   agent_cell = jnp.stack([cell // kitchen.W, cell % kitchen.W]).astype(jnp.int32)
   n = config.max_visible
   state = EnvState(objects=o, agent_cell=agent_cell, yaw=jnp.int32(0),
@@ -182,12 +211,37 @@ def reset(config: EnvConfig, key, params: EnvParams):
                    visible_mask=jnp.zeros((n,), bool), visible_dist=jnp.zeros((n,)),
                    success=jnp.bool_(False))
   state = state.replace(success=tasks.task_success(params.task_id, o))
-  obs, idx, mask, dist = observe(config, params, state)
+  render = lambda: observe(config, params, state)
+  if params.reset_cache is None:
+    obs, idx, mask, dist = render()
+  else:
+    c = params.reset_cache
+    cached = lambda: jax.tree.map(lambda a: a[cell], (c.observation, c.visible_idx,
+                                                      c.visible_mask, c.visible_dist))
+    obs, idx, mask, dist = jax.lax.cond(params.randomize, render, cached)
   state = state.replace(visible_idx=idx, visible_mask=mask, visible_dist=dist)
   ts = TimeStep(observation=obs, reward=jnp.float32(0.0), terminated=jnp.bool_(False),
                 truncated=jnp.bool_(False), final_observation=obs, success=state.success,
                 action_ok=jnp.bool_(True))
   return state, ts
+
+
+def build_reset_cache(config: EnvConfig, params: EnvParams) -> ResetCache:
+  """Observes the initial layout from every cell (yaw North, pitch 0): see ResetCache."""
+  n = config.max_visible
+  cells = jnp.stack(jnp.meshgrid(jnp.arange(kitchen.H), jnp.arange(kitchen.W), indexing="ij"),
+                    -1).reshape(-1, 2).astype(jnp.int32)
+
+  def one(cell):
+    state = EnvState(objects=params.init_objects, agent_cell=cell, yaw=jnp.int32(0),
+                     pitch=jnp.int32(PITCHES.index(0)), held=jnp.int32(-1),
+                     step_count=jnp.int32(0), visible_idx=jnp.full((n,), -1, jnp.int32),
+                     visible_mask=jnp.zeros((n,), bool), visible_dist=jnp.zeros((n,)),
+                     success=jnp.bool_(False))
+    return observe(config, params, state)
+
+  obs, idx, mask, dist = jax.vmap(one)(cells)
+  return ResetCache(observation=obs, visible_idx=idx, visible_mask=mask, visible_dist=dist)
 
 
 def _randomize(o: ObjectTable, params: EnvParams, k_perm, k_face) -> ObjectTable:
@@ -240,7 +294,10 @@ def _interact(config: EnvConfig, state: EnvState, slot, inter):
   ht = o.obj_type[h]
   ar = jnp.arange(n)
   # Is t the held object or inside it (cannot put something into itself)?
-  _, held_chain, _ = world_positions(config, o, state.agent_cell, state.yaw)
+  in_held, a = t == state.held, t
+  for _ in range(_NEST_DEPTH - 1):
+    a = jnp.where(a >= 0, o.parent[jnp.maximum(a, 0)], NO_PARENT)
+    in_held = in_held | ((a == HELD) & holding)
   n_children = jnp.sum(o.alive & (o.parent == t))
   in_basin = (o.parent[t] >= 0) & (o.obj_type[jnp.maximum(o.parent[t], 0)] == T.SinkBasin)
 
@@ -248,7 +305,7 @@ def _interact(config: EnvConfig, state: EnvState, slot, inter):
       reach & ~holding & _tbl(O.PICKUPABLE_MASK)[tt],                               # Pickup
       reach & holding & _tbl(O.RECEPTACLE_MASK)[tt] & _tbl(O.ACCEPTS)[tt, ht]
       & (n_children < _tbl(O.CAPACITY)[tt]) & (~_tbl(O.OPENABLE_MASK)[tt] | o.is_open[t])
-      & ~held_chain[t],                                                             # Put
+      & ~in_held,                                                                   # Put
       reach & _tbl(O.OPENABLE_MASK)[tt] & ~o.is_open[t],                            # Open
       reach & _tbl(O.OPENABLE_MASK)[tt] & o.is_open[t],                             # Close
       reach & _tbl(O.TOGGLEABLE_MASK)[tt] & ~o.is_on[t],                            # ToggleOn
@@ -277,36 +334,35 @@ def _interact(config: EnvConfig, state: EnvState, slot, inter):
   return state.replace(objects=o, held=held), ok
 
 
-def _ancestors(o: ObjectTable, depth: int = 3):
-  out, cur = [], o.parent
-  for _ in range(depth):
-    valid = cur >= 0
-    out.append((jnp.maximum(cur, 0), valid))
-    cur = jnp.where(valid, o.parent[jnp.maximum(cur, 0)], NO_PARENT)
-  return out
-
-
 def apply_context_rules(o: ObjectTable) -> ObjectTable:
   """Every step: appliances act on what they contain (ENVIRONMENT.md, context rules)."""
   n = o.alive.shape[0]
   typ = o.obj_type
   ctrl_on = o.alive & o.is_on & (o.controls >= 0)
-  controlled_on = jnp.zeros(n, bool).at[jnp.where(ctrl_on, o.controls, n)].set(True, mode="drop")
+  # controlled_on[j]: some switched-on knob / faucet controls j (a compare, not a scatter).
+  controlled_on = jnp.any(ctrl_on[:, None] & (o.controls[:, None] == jnp.arange(n)[None, :]),
+                          axis=0)
   heat = o.alive & (((typ == T.Toaster) & o.is_on)
                     | ((typ == T.StoveBurner) & controlled_on)
                     | ((typ == T.Microwave) & o.is_on & ~o.is_open))
   fridge = o.alive & (typ == T.Fridge)
-  anc = _ancestors(o)
-  in_heat = jnp.zeros(n, bool)
-  in_fridge = jnp.zeros(n, bool)
-  for a, valid in anc:
-    in_heat |= valid & heat[a]
-    in_fridge |= valid & fridge[a]
+  # Walk up to 3 receptacles: is any of them a heat source / the fridge? (one stacked
+  # gather per level: gathers are the slow part of a batched step on CPU)
+  flags = jnp.stack([heat, fridge], axis=1)
+  found = jnp.zeros((n, 2), bool)
+  cur = o.parent
+  for _ in range(3):
+    valid = cur >= 0
+    a = jnp.maximum(cur, 0)
+    found = found | (valid[:, None] & flags[a])
+    cur = jnp.where(valid, o.parent[a], NO_PARENT)
+  in_heat, in_fridge = found[:, 0], found[:, 1]
   cooked = o.cooked | (in_heat & _tbl(O.COOKABLE_MASK)[typ])
   temperature = jnp.where(in_heat, O.HOT, jnp.where(in_fridge, O.COLD, o.temperature))
-  p, pv = anc[0]
-  coffee = pv & (typ[p] == T.CoffeeMachine) & o.is_on[p] & ((typ == T.Mug) | (typ == T.Cup))
-  washing = pv & (typ[p] == T.SinkBasin) & controlled_on[p]
+  p, pv = jnp.maximum(o.parent, 0), o.parent >= 0
+  up = jnp.stack([typ, o.is_on.astype(jnp.int32), controlled_on.astype(jnp.int32)], 1)[p]
+  coffee = pv & (up[:, 0] == T.CoffeeMachine) & (up[:, 1] > 0) & ((typ == T.Mug) | (typ == T.Cup))
+  washing = pv & (up[:, 0] == T.SinkBasin) & (up[:, 2] > 0)
   liquid = jnp.where(coffee, O.LIQUID_COFFEE, o.liquid)
   liquid = jnp.where(washing & _tbl(O.FILLABLE_MASK)[typ] & (liquid == O.LIQUID_NONE),
                      O.LIQUID_WATER, liquid)

@@ -159,3 +159,23 @@ def ego_backgrounds(ego_size: int, hfov_deg: float, vfov_deg: float, eye_height:
           img = np.where(floor, FLOOR_SHADE * (0.7 + 0.3 / (1.0 + 0.3 * d_floor)), img)
           out[r, c, yaw, pi] = img
   return np.clip(out, 0, 255).astype(np.uint8).reshape(H * W * 4 * len(pitches), e, e)
+
+
+@functools.lru_cache(maxsize=None)
+def line_of_sight_table(samples_per_cell: int = 8) -> np.ndarray:
+  """los[agent_cell, object_cell]: the straight line between the two cell centres
+  crosses no wall or tall fixture (the object's own cell excepted). [H*W, H*W] bool."""
+  centers = (np.stack(np.meshgrid(np.arange(W), np.arange(H)), -1)
+             .reshape(-1, 2) + 0.5)  # (col, row) + 0.5 in cell units
+  n = centers.shape[0]
+  k = samples_per_cell * max(H, W)
+  ts = (np.arange(k) + 0.5) / k
+  pts = centers[:, None, None, :] + ts[None, None, :, None] * (
+      centers[None, :, None, :] - centers[:, None, None, :])          # [n, n, k, 2]
+  cols = np.clip(np.floor(pts[..., 0]).astype(int), 0, W - 1)
+  rows = np.clip(np.floor(pts[..., 1]).astype(int), 0, H - 1)
+  flat = rows * W + cols
+  occ = OCCLUDER.reshape(-1)[flat]
+  target = np.arange(n)[None, :, None]
+  source = np.arange(n)[:, None, None]
+  return ~np.any(occ & (flat != target) & (flat != source), axis=2)

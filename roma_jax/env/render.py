@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from roma_jax.env import kitchen
 from roma_jax.env import objects as O
+from roma_jax.env.jax_utils import first_true
 from roma_jax.env.types import EnvConfig, RenderAssets, PITCHES
 
 NUM_VIEWS = 4
@@ -82,7 +83,8 @@ def _overlay_masks(p: int):
   return dict(
       bottom=yy > 0.62,                                   # liquid level
       light=(xx > 0.78) & (yy < 0.22),                    # "on" indicator
-      door=xx < 0.3,                                      # open door shows a dark interior
+      door=(xx > 0.3) & (xx < 0.5),                       # open door: dark interior, inside
+                                                          # the sprite at every scale
       speckle=rng.random((p, p)) < 0.3,                   # dirt
       cut=np.abs(xx - yy) < 0.08,                         # slice cut line
       shade=0.85 + 0.3 * yy,                              # vertical shading of the background
@@ -125,12 +127,14 @@ def render_ego(config: EnvConfig, assets: RenderAssets, pose_index, info: dict) 
   sx, sy, rad = info["screen_x"] * e, info["screen_y"] * e, info["screen_r"] * e
   d2 = (grid[None, None, :] - sx[:, None, None]) ** 2 + (grid[None, :, None] - sy[:, None, None]) ** 2
   cover = (d2 <= rad[:, None, None] ** 2) & info["valid"][:, None, None]     # [N, E, E]
-  first = jnp.argmax(cover, axis=0)                                          # nearest covering slot
-  any_cover = jnp.any(cover, axis=0)
   shade = jnp.asarray(O.SHADE)[info["type"]]
   shade = jnp.where(info["cooked"], shade * 0.55, shade)
   shade = jnp.where(info["on"], jnp.minimum(shade + 50.0, 255.0), shade)
-  img = jnp.where(any_cover, shade[first], bg)
+  # Painter's algorithm, farthest slot first so the nearest ends on top. Unrolled
+  # selects fuse into one loop; a per-pixel gather of the winning slot was far slower.
+  img = bg
+  for k in reversed(range(cover.shape[0])):
+    img = jnp.where(cover[k], shade[k], img)
   return jnp.clip(img, 0, 255).astype(jnp.uint8)[..., None]
 
 

@@ -8,8 +8,10 @@ turns a task into the traced `EnvParams`, so tasks can be vmapped like seeds.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable, Optional, Union
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -232,7 +234,6 @@ PREDICATE_LIST = tuple(PREDICATES[n] for n in TASK_NAMES)
 
 def task_success(task_id, objects: ObjectTable):
   """Success predicate of the task `task_id` (traced: tasks can be vmapped)."""
-  import jax
   return jax.lax.switch(task_id, PREDICATE_LIST, objects)
 
 
@@ -333,7 +334,11 @@ def build_object_table(spec: TaskSpec, capacity: int):
 
 def make_params(task: str, config: EnvConfig, randomize: bool = False,
                 assets=None) -> EnvParams:
-  """Traced parameters of `task` for an environment with static `config`."""
+  """Traced parameters of `task` for an environment with static `config`.
+
+  Includes the render assets (pixels) and the reset cache: the first observation of
+  the fixed layout from every spawn cell, so that auto-resets need not render.
+  """
   spec = get_task(task)
   table, movable, names = build_object_table(spec, config.num_objects)
   spots = kitchen.SURFACE_SPOTS
@@ -352,7 +357,7 @@ def make_params(task: str, config: EnvConfig, randomize: bool = False,
   if assets is None and config.pixels:
     from roma_jax.env import render
     assets = render.make_assets(config)
-  return EnvParams(
+  params = EnvParams(
       task_id=jnp.int32(TASK_NAMES.index(task)),
       init_objects=ObjectTable(**{k: jnp.asarray(v) for k, v in table.items()}),
       randomize=jnp.bool_(randomize), movable=jnp.asarray(movable),
@@ -360,10 +365,19 @@ def make_params(task: str, config: EnvConfig, randomize: bool = False,
       spot_parent=jnp.asarray(np.array(spot_parent, np.int32)),
       spot_surface=jnp.asarray(np.array(spot_surface, np.float32)),
       plan_interaction=jnp.asarray(plan_i), plan_target=jnp.asarray(plan_t),
-      walkable=jnp.asarray(kitchen.WALKABLE), occluder=jnp.asarray(kitchen.OCCLUDER),
+      walkable=jnp.asarray(kitchen.WALKABLE), line_of_sight=jnp.asarray(kitchen.line_of_sight_table()),
       spawn_mask=jnp.asarray(kitchen.WALKABLE),
       path_dist=jnp.asarray(kitchen.path_distances()),
       assets=assets)
+  # Built for randomised layouts too (then unused) so that all params share one pytree
+  # structure and can be stacked / vmapped together.
+  return params.replace(reset_cache=_reset_cache_fn(config)(params))
+
+
+@functools.lru_cache(maxsize=None)
+def _reset_cache_fn(config: EnvConfig):
+  from roma_jax.env import core
+  return jax.jit(functools.partial(core.build_reset_cache, config))
 
 
 def object_names(task: str, capacity: int = 40) -> dict[str, int]:

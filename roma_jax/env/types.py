@@ -24,7 +24,7 @@ PITCHES = (-60, -30, 0, 30, 60)  # camera pitch in degrees; positive looks up
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
   """Static configuration: changing any field recompiles (it fixes shapes)."""
-  num_objects: int = 40          # capacity of the object table (slices pre-allocated)
+  num_objects: int = 32          # capacity of the object table (slices pre-allocated)
   max_visible: int = 20          # N_max patches reported per step, nearest first
   patch_size: int = 8            # P: patches are [N_max, P, P, 1] uint8
   ego_size: int = 16             # egocentric image is [E, E, 1] uint8
@@ -38,7 +38,6 @@ class EnvConfig:
   max_steps: int = 500
   success_reward: float = 1.0
   step_penalty: float = -0.04
-  los_samples: int = 8           # line-of-sight samples per object
 
   @property
   def num_actions(self) -> int:
@@ -107,10 +106,14 @@ class EnvParams:
   plan_interaction: chex.Array  # int32 [L]: oracle plan (-1 pads)
   plan_target: chex.Array       # int32 [L]: object index, or -(type + 1) for "any of type"
   walkable: chex.Array        # bool [H, W]
-  occluder: chex.Array        # bool [H, W]: blocks line of sight
+  line_of_sight: chex.Array   # bool [H*W, H*W]: clear line between two cell centres
   spawn_mask: chex.Array      # bool [H, W]: floor cells the agent spawns on
   path_dist: chex.Array       # int32 [H*W, H*W]: shortest walking distance (oracle)
   assets: Optional[RenderAssets]
+  # First observations of the fixed layout for every spawn cell ([H*W, ...]); reset
+  # looks them up instead of rendering (exact: a fixed layout's first observation
+  # depends only on the spawn cell). None, or unused when randomize is True.
+  reset_cache: Optional["ResetCache"] = None
 
 
 @struct.dataclass
@@ -121,6 +124,14 @@ class Observation:
   loc: chex.Array                 # float32 [6]: x, y, z (m), pitch, yaw, roll (degrees)
   gt_features: chex.Array         # float32 [N_max, 14]: App. C.2, for the gt agent only
   object_index: chex.Array        # int32 [N_max]: object-table index, -1 pads (analysis only)
+
+
+@struct.dataclass
+class ResetCache:
+  observation: Observation    # leaves [H*W, ...]
+  visible_idx: chex.Array     # [H*W, N_max]
+  visible_mask: chex.Array
+  visible_dist: chex.Array
 
 
 @struct.dataclass

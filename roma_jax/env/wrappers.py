@@ -36,3 +36,44 @@ class AutoResetWrapper:
     state_out = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
     obs = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_ts.observation, ts.observation)
     return state_out, ts.replace(observation=obs, final_observation=ts.observation)
+
+
+class OptimisticAutoResetWrapper:
+  """Batch-level auto-reset that computes only `num_envs // reset_ratio` fresh resets
+  per step and hands them to the environments that finished (the "optimistic reset"
+  of gymnax): when more environments finish in one step than there are fresh resets,
+  several of them start from the same reset state (a correlated start, same marginal
+  distribution). Rendering a reset costs as much as a step, so this nearly halves the
+  cost of a large batch. `reset_ratio=1` gives exact independent resets.
+
+  Works on batched inputs: keys [B], states [B, ...], actions [B].
+  Same-step semantics and `final_observation` as AutoResetWrapper.
+  """
+
+  def __init__(self, env: GridKitchen, num_envs: int, reset_ratio: int = 16):
+    if num_envs % reset_ratio:
+      raise ValueError(f"num_envs={num_envs} must be divisible by reset_ratio={reset_ratio}")
+    self.env = env
+    self.config = env.config
+    self.num_envs = num_envs
+    self.num_resets = num_envs // reset_ratio
+
+  def reset(self, keys, params: EnvParams):
+    return jax.vmap(self.env.reset, in_axes=(0, None))(keys, params)
+
+  def step(self, keys, states: EnvState, actions, params: EnvParams):
+    chex_batch = keys.shape[0]
+    if chex_batch != self.num_envs:
+      raise ValueError(f"expected {self.num_envs} keys, got {chex_batch}")
+    step_keys, reset_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
+    next_states, ts = jax.vmap(self.env.step, in_axes=(0, 0, 0, None))(
+        step_keys, states, actions, params)
+    reset_states, reset_ts = jax.vmap(self.env.reset, in_axes=(0, None))(
+        reset_keys[: self.num_resets], params)
+    done = ts.done
+    # The i-th finished environment takes fresh reset number i mod num_resets.
+    which = (jnp.cumsum(done) - 1) % self.num_resets
+    pick = lambda r, n: jnp.where(done.reshape((-1,) + (1,) * (n.ndim - 1)), r[which], n)
+    states_out = jax.tree.map(pick, reset_states, next_states)
+    obs = jax.tree.map(pick, reset_ts.observation, ts.observation)
+    return states_out, ts.replace(observation=obs, final_observation=ts.observation)

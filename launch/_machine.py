@@ -1,0 +1,68 @@
+"""Description of the machine a benchmark ran on (for results files)."""
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import subprocess
+
+
+def _cpu_model() -> str:
+  try:
+    with open("/proc/cpuinfo") as f:
+      for line in f:
+        if line.startswith("model name"):
+          return line.split(":", 1)[1].strip()
+  except OSError:
+    pass
+  return platform.processor() or "unknown"
+
+
+def _memory_gib() -> float | None:
+  try:
+    with open("/proc/meminfo") as f:
+      for line in f:
+        if line.startswith("MemTotal:"):
+          return round(int(line.split()[1]) / 2 ** 20, 1)
+  except OSError:
+    pass
+  return None
+
+
+def _git(*args: str) -> str | None:
+  try:
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=10)
+    return out.stdout.strip() if out.returncode == 0 else None
+  except (OSError, subprocess.SubprocessError):
+    return None
+
+
+def describe() -> dict:
+  """CPU, cores, memory, jax/jaxlib versions, backend, devices, date and git commit."""
+  import jax
+  import jaxlib
+  dirty = _git("status", "--porcelain", "--untracked-files=no")
+  try:
+    usable = len(os.sched_getaffinity(0))
+  except AttributeError:
+    usable = os.cpu_count()
+  return dict(
+      cpu=_cpu_model(),
+      cpu_count=os.cpu_count(),
+      cpu_usable=usable,
+      memory_gib=_memory_gib(),
+      platform=platform.platform(),
+      python=platform.python_version(),
+      jax=jax.__version__,
+      jaxlib=jaxlib.__version__,
+      backend=jax.default_backend(),
+      devices=[str(d) for d in jax.devices()],
+      date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+      git_commit=_git("rev-parse", "HEAD"),
+      git_dirty=bool(dirty) if dirty is not None else None,
+  )
+
+
+def markdown(info: dict) -> str:
+  return "\n".join(f"- **{k}**: {v}" for k, v in info.items())
