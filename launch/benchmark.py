@@ -87,8 +87,8 @@ def _fmt_rate(x) -> str:
 
 
 def _table(rows: list[dict]) -> str:
-  head = ["part", "pixels", "num_envs", "env steps/timing", "compile s", "best s",
-          "median s", "best steps/s", "median steps/s"]
+  head = ["part", "pixels", "num_envs", "layout", "reset", "env steps/timing", "compile s",
+          "best s", "median s", "best steps/s", "median steps/s"]
   lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
   for r in rows:
     if r.get("skipped"):
@@ -97,21 +97,29 @@ def _table(rows: list[dict]) -> str:
       continue
     comp = r.get("compile_s")
     lines.append("| " + " | ".join([
-        r["part"], str(r["pixels"]), str(r["num_envs"]), str(r["env_steps"]),
+        r["part"], str(r["pixels"]), str(r["num_envs"]), r.get("layout", "fixed"),
+        r.get("reset", "exact"), str(r["env_steps"]),
         "-" if comp is None else f"{comp:.2f}", f"{r['best_s']:.3f}", f"{r['median_s']:.3f}",
         _fmt_rate(r["best_steps_per_s"]), _fmt_rate(r["median_steps_per_s"])]) + " |")
   return "\n".join(lines)
 
 
 # ------------------------------------------------------------------- jax-scan part
-def make_rollout(env, num_envs: int, steps: int) -> Callable:
-  """Jittable (key, state, patch_mask, params) -> (state, patch_mask, key, reward, checksum)."""
+def make_rollout(env, num_envs: int, steps: int, reset_ratio: int = 1) -> Callable:
+  """Jittable (key, state, patch_mask, params) -> (state, patch_mask, key, reward, checksum).
+
+  reset_ratio 1: AutoResetWrapper (every env its own exact reset); > 1:
+  OptimisticAutoResetWrapper with num_envs // reset_ratio fresh resets per step.
+  """
   import jax
   import jax.numpy as jnp
   import roma_jax
+  from roma_jax.env.wrappers import OptimisticAutoResetWrapper
 
-  wrapped = roma_jax.AutoResetWrapper(env)
-  vstep = jax.vmap(wrapped.step, in_axes=(0, 0, 0, None))
+  if reset_ratio == 1:
+    vstep = jax.vmap(roma_jax.AutoResetWrapper(env).step, in_axes=(0, 0, 0, None))
+  else:
+    vstep = OptimisticAutoResetWrapper(env, num_envs, reset_ratio).step
 
   def checksum(obs):
     # Sums every observation leaf, so the renderer cannot be dead-code-eliminated.
@@ -137,17 +145,18 @@ def make_rollout(env, num_envs: int, steps: int) -> Callable:
 
 
 def bench_jax_scan(task: str, preset: str, pixels: bool, num_envs: int, steps: int,
-                   repeats: int, min_time: float, seed: int) -> dict:
+                   repeats: int, min_time: float, seed: int, randomize: bool = False,
+                   reset_ratio: int = 1) -> dict:
   import jax
   import roma_jax
 
-  env, params = roma_jax.make(task, preset=preset, pixels=pixels)
+  env, params = roma_jax.make(task, preset=preset, pixels=pixels, randomize=randomize)
   key = jax.random.key(seed)
   key, k_reset = jax.random.split(key)
   state, ts = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
       jax.random.split(k_reset, num_envs), params)
   mask = ts.observation.patch_mask
-  rollout = jax.jit(make_rollout(env, num_envs, steps))
+  rollout = jax.jit(make_rollout(env, num_envs, steps, reset_ratio))
 
   t0 = time.perf_counter()
   compiled = rollout.lower(key, state, mask, params).compile()
@@ -169,6 +178,8 @@ def bench_jax_scan(task: str, preset: str, pixels: bool, num_envs: int, steps: i
     jax.block_until_ready(out)
     times.append(time.perf_counter() - t0)
   result = dict(part="jax-scan", pixels=pixels, num_envs=num_envs, steps_per_call=steps,
+                layout="random" if randomize else "fixed",
+                reset="exact" if reset_ratio == 1 else f"optimistic 1/{reset_ratio}",
                 calls_per_timing=calls, compile_s=compile_s, first_call_s=warm_s,
                 mean_reward=float(out[3]) / (steps * num_envs),
                 **_summary(times, num_envs * steps * calls))
@@ -312,6 +323,15 @@ def suite_env() -> dict:
             f"median {_fmt_rate(r['median_steps_per_s'])} steps/s", flush=True)
       rows.append(r)
       jax.clear_caches()
+  # Randomised layouts cannot use the reset cache: exact vs optimistic resets.
+  n = max(num_envs)
+  for ratio in ((1, 16) if n % 16 == 0 else (1,)):
+    r = bench_jax_scan(FLAGS.task, FLAGS.preset, True, n, FLAGS.steps, FLAGS.repeats,
+                       FLAGS.min_time, FLAGS.seed, randomize=True, reset_ratio=ratio)
+    print(f"  jax-scan pixels=True  N={n:5} random layout, reset={r['reset']}: "
+          f"best {_fmt_rate(r['best_steps_per_s'])} steps/s", flush=True)
+    rows.append(r)
+    jax.clear_caches()
   gym_note = None
   if FLAGS.gym:
     ok, why = gym_available(FLAGS.task)
@@ -336,7 +356,7 @@ def suite_env() -> dict:
 
   # Target: >= 100K env steps/s with pixels, cpu preset, 1024 envs (jax-scan).
   hit = [r for r in rows if r["part"] == "jax-scan" and r["pixels"]
-         and r["num_envs"] == TARGET_NUM_ENVS]
+         and r["num_envs"] == TARGET_NUM_ENVS and r["layout"] == "fixed"]
   target = dict(description=f">= {TARGET_STEPS_PER_S:,} env steps/s with pixel observations, "
                 f"cpu preset, {TARGET_NUM_ENVS} envs (jax-scan, best of repeats)",
                 steps_per_s=TARGET_STEPS_PER_S)
@@ -363,7 +383,10 @@ def suite_env() -> dict:
       f"# Grid Kitchen env benchmark (task `{FLAGS.task}`, preset `{FLAGS.preset}`)", "",
       f"Command: `{record['command']}`", "",
       "env steps/s = num_envs x steps / time. jax-scan: one jitted `lax.scan` of a vmapped "
-      "AutoResetWrapper step with a random valid-action policy (compile timed separately). "
+      "AutoResetWrapper step with a random valid-action policy (compile timed separately); "
+      "fixed layouts reset from the params' reset cache, random layouts render each reset, "
+      "exactly or with optimistic resets (OptimisticAutoResetWrapper, 1 fresh reset per 16 "
+      "envs). "
       "gym-vector: `gymnasium.make_vec(..., vectorization_mode=\"vector_entry_point\")` "
       "stepped from Python (its compile column is the first reset+step).", "",
       table, "",
