@@ -278,7 +278,7 @@ def test_out_of_reach_object_is_reachable_when_close():
   slot = far_pickupable_slot(k)
   far = int(k.state.visible_idx[slot])
   assert float(k.state.visible_dist[slot]) > PIXEL_CONFIG.interact_distance
-  ts = k.interact(I.Pickup, far, expect_ok=True)
+  k.interact(I.Pickup, far, expect_ok=True)
   assert int(k.state.held) == far
 
 

@@ -1,10 +1,8 @@
 """`GridKitchen`: the functional environment object (static config + pure methods)."""
 from __future__ import annotations
 
-import functools
 
 import jax
-import jax.numpy as jnp
 
 from roma_jax.env import core
 from roma_jax.env import tasks

@@ -15,7 +15,6 @@ import jax.numpy as jnp
 
 from roma_jax.env import kitchen
 from roma_jax.env import objects as O
-from roma_jax.env.jax_utils import first_true
 from roma_jax.env.types import EnvConfig, RenderAssets, PITCHES
 
 NUM_VIEWS = 4

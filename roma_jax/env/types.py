@@ -10,7 +10,6 @@ import dataclasses
 from typing import Optional
 
 import chex
-import jax
 import jax.numpy as jnp
 from flax import struct
 

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 
 from roma_jax.env.environment import GridKitchen
-from roma_jax.env.types import EnvParams, EnvState, TimeStep
+from roma_jax.env.types import EnvParams, EnvState
 
 
 class AutoResetWrapper:
