@@ -1,0 +1,311 @@
+"""Relational Object-DQN (paper section 4.1, App. C.2) and ROMA's object model (eqs. 7-8).
+
+One Flax module serves the three agents that share the backbone:
+  "roma"  : patch CNN encoder; the object model is trained with the contrastive loss;
+  "rodqn" : the same network, trained without an auxiliary task;
+  "gt"    : the patch CNN is replaced by an encoder of the 14 ground-truth features.
+
+Table 2's flatten sizes and head widths do not add up (AGENT.md), so every input width
+is inferred by Flax from the real inputs; only output widths are configured.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional, Sequence, Tuple
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from roma_jax.env.types import Observation
+
+AGENTS = ("roma", "rodqn", "gt")
+NUM_NAV = 8
+NUM_INTERACTIONS = 8
+LOC_POSITION_SCALE = 5.0   # metres: x, y, z are divided by this
+LOC_ANGLE_SCALE = 180.0    # degrees: pitch, yaw, roll are divided by this
+GT_DISTANCE_SCALE = 5.0    # metres: gt distance feature is divided by this
+
+ConvSpec = Tuple[Tuple[int, int, int], ...]  # ((features, kernel, stride), ...)
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+  """Static widths of the Relational Object-DQN (hashable: changing it recompiles)."""
+  patch_channels: Tuple[int, ...] = (16, 32)  # used when patch_convs is None: 3x3 stride 2
+  ego_channels: Tuple[int, ...] = (16, 32)    # used when ego_convs is None: 3x3 stride 2
+  patch_convs: Optional[ConvSpec] = None      # explicit ((features, kernel, stride), ...)
+  ego_convs: Optional[ConvSpec] = None
+  conv_padding: str = "SAME"   # SAME keeps the tiny cpu images from collapsing to 1x1
+  loc_hidden: int = 64
+  obj_dim: int = 64            # d_o
+  key_dim: int = 64            # d_k of the attention (eq. 2)
+  ctx_dim: int = 64            # default output width of the ego and of the loc branch
+  ego_dim: Optional[int] = None  # ego branch output width (None: ctx_dim)
+  loc_dim: Optional[int] = None  # loc branch output width (None: ctx_dim)
+  q_hidden: int = 128
+  q_layers: int = 2            # hidden layers of f_int and f_nav
+  model_hidden: int = 128      # hidden width of f_model (eq. 8)
+  action_dim: int = 64         # d_a (eq. 7)
+  gt_embed: int = 16           # embedding width of the categorical gt features
+  gt_num_types: int = 32       # object categories
+  gt_max_instances: int = 64   # instance ids 0..63 (containing object: -2..63)
+
+  def __post_init__(self):
+    # Lists (e.g. from a CLI or JSON) become tuples so the config stays hashable.
+    for name in ("patch_channels", "ego_channels"):
+      object.__setattr__(self, name, tuple(getattr(self, name)))
+    for name in ("patch_convs", "ego_convs"):
+      if getattr(self, name) is not None:
+        object.__setattr__(self, name, tuple(tuple(c) for c in getattr(self, name)))
+
+  @property
+  def patch_conv_specs(self) -> ConvSpec:
+    if self.patch_convs is not None:
+      return self.patch_convs
+    return tuple((c, 3, 2) for c in self.patch_channels)
+
+  @property
+  def ego_conv_specs(self) -> ConvSpec:
+    if self.ego_convs is not None:
+      return self.ego_convs
+    return tuple((c, 3, 2) for c in self.ego_channels)
+
+  @property
+  def ego_width(self) -> int:
+    return self.ctx_dim if self.ego_dim is None else self.ego_dim
+
+  @property
+  def loc_width(self) -> int:
+    return self.ctx_dim if self.loc_dim is None else self.loc_dim
+
+  @property
+  def context_dim(self) -> int:
+    """Width of z^k = [f_enc^ego, f_enc^loc] (ctx_dim * 2 unless ego/loc_dim are set)."""
+    return self.ego_width + self.loc_width
+
+  def replace(self, **kw) -> "NetworkConfig":
+    unknown = set(kw) - {f.name for f in dataclasses.fields(self)}
+    if unknown:
+      raise ValueError(f"Unknown NetworkConfig field(s) {sorted(unknown)}; valid fields: "
+                       f"{sorted(f.name for f in dataclasses.fields(self))}")
+    return dataclasses.replace(self, **kw)
+
+
+NETWORK_PRESETS = {
+    # Fast CPU default for 16x16 ego images and 8x8 patches.
+    "cpu": NetworkConfig(),
+    # Table 2 widths for 84x84 ego / 32x32 patches. VALID (Nature-DQN) padding: ego
+    # 84->20->9->7 (flatten 3136), patches 32->15->6->2 (flatten 256); Table 2's 9216 and
+    # 4096 are unreachable from these inputs. z^k = [ego 512, loc 256] = 768, the width
+    # Table 2 gives W_2 (768-64) and Q_nav's first layer.
+    "paper": NetworkConfig(
+        patch_convs=((32, 4, 2), (64, 4, 2), (64, 4, 2)),
+        ego_convs=((32, 8, 4), (64, 4, 2), (64, 3, 1)),
+        conv_padding="VALID", loc_hidden=256, obj_dim=512, key_dim=64, ego_dim=512,
+        loc_dim=256, q_hidden=256, q_layers=2, model_hidden=256, action_dim=64),
+}
+
+
+@struct.dataclass
+class QOutput:
+  q: chex.Array          # [B, num_nav + N * num_interactions]; padded slots are -inf
+  z_obj: chex.Array      # [B, N, obj_dim]: z^{o,i} (padded slots are 0)
+  relation: chex.Array   # [B, N, obj_dim]: R(z^{o,i}, Z^o)
+  context: chex.Array    # [B, context_dim]: z^k
+  mask: chex.Array       # [B, N]: valid (visible) slots
+
+
+def masked_attention(queries, keys, values, mask):
+  """Single-head dot-product attention over valid slots (eq. 2).
+
+  queries [B, Q, d_k], keys [B, N, d_k], values [B, N, d], mask [B, N] -> [B, Q, d].
+  Padded slots get weight exactly 0; with no valid slot every weight is 0, so the
+  relation is 0 (an all-masked softmax would be 0/0).
+  """
+  logits = jnp.einsum("bqk,bnk->bqn", queries, keys) / jnp.sqrt(queries.shape[-1])
+  valid = mask[:, None, :]
+  max_logit = jnp.max(jnp.where(valid, logits, -jnp.inf), axis=-1, keepdims=True)
+  max_logit = jax.lax.stop_gradient(jnp.where(jnp.isfinite(max_logit), max_logit, 0.0))
+  # The inner where keeps masked logits out of exp (no overflow, no NaN gradients).
+  unnormalised = jnp.where(valid, jnp.exp(jnp.where(valid, logits, max_logit) - max_logit),
+                           0.0)
+  # The largest valid term is exp(0) = 1, so the sum is >= 1 whenever a slot is valid.
+  weights = unnormalised / jnp.maximum(jnp.sum(unnormalised, -1, keepdims=True), 1.0)
+  return jnp.einsum("bqn,bnd->bqd", weights, values)
+
+
+class ConvEncoder(nn.Module):
+  """uint8 images [..., H, W, C] -> [..., out_dim]: convs, flatten, dense (Leaky ReLU)."""
+  convs: ConvSpec
+  out_dim: int
+  padding: str
+
+  @nn.compact
+  def __call__(self, images):
+    lead = images.shape[:-3]
+    x = images.reshape((-1,) + images.shape[-3:]).astype(jnp.float32) / 255.0
+    for features, kernel, stride in self.convs:
+      x = nn.leaky_relu(nn.Conv(features, (kernel, kernel), (stride, stride),
+                                padding=self.padding)(x))
+    x = x.reshape((x.shape[0], -1))
+    x = nn.leaky_relu(nn.Dense(self.out_dim)(x))
+    return x.reshape(lead + (self.out_dim,))
+
+
+class MLP(nn.Module):
+  """Dense layers with Leaky ReLU between them; `activate_last` also after the last."""
+  widths: Sequence[int]
+  activate_last: bool = False
+
+  @nn.compact
+  def __call__(self, x):
+    for i, width in enumerate(self.widths):
+      x = nn.Dense(width)(x)
+      if i < len(self.widths) - 1 or self.activate_last:
+        x = nn.leaky_relu(x)
+    return x
+
+
+class GroundTruthEncoder(nn.Module):
+  """The 14 App. C.2 features [..., 14] -> [..., obj_dim] (replaces the patch CNN).
+
+  Category, instance id and containing object (shifted by +2: -2 held, -1 none) are
+  embedded; liquid and temperature are one-hot (3 levels each); distance is divided
+  by 5 m; the 8 flags are used as 0/1: 3 * gt_embed + 15 inputs to a 2-layer MLP.
+  """
+  config: NetworkConfig
+
+  @nn.compact
+  def __call__(self, features):
+    c = self.config
+    as_index = lambda x, n: jnp.clip(jnp.round(x).astype(jnp.int32), 0, n - 1)
+    category = as_index(features[..., 0], c.gt_num_types)
+    instance = as_index(features[..., 1], c.gt_max_instances)
+    container = as_index(features[..., 2] + 2.0, c.gt_max_instances + 2)
+    numeric = jnp.concatenate([
+        features[..., 3:4] / GT_DISTANCE_SCALE,         # distance
+        features[..., 4:7],                             # visible, toggled, broken
+        jax.nn.one_hot(as_index(features[..., 7], 3), 3),   # liquid: none/water/coffee
+        features[..., 8:13],                            # dirty, cooked, sliced, open, picked up
+        jax.nn.one_hot(as_index(features[..., 13], 3), 3),  # temperature: cold/room/hot
+    ], axis=-1)
+    x = jnp.concatenate([
+        nn.Embed(c.gt_num_types, c.gt_embed, name="category")(category),
+        nn.Embed(c.gt_max_instances, c.gt_embed, name="instance")(instance),
+        nn.Embed(c.gt_max_instances + 2, c.gt_embed, name="container")(container),
+        numeric], axis=-1)
+    return MLP((c.obj_dim, c.obj_dim), activate_last=True)(x)
+
+
+class RelationalObjectDQN(nn.Module):
+  """Q-values over [navigation, (slot, interaction)] actions and ROMA's object model.
+
+  `model.apply(params, obs)` -> QOutput (obs batched over a leading axis);
+  `model.apply(params, z_obj, relation, slot, interaction,
+               method=RelationalObjectDQN.object_model)` -> F [B, N, obj_dim].
+  `init` also creates the object-model parameters, for every agent.
+  """
+  config: NetworkConfig
+  agent: str
+  num_nav: int = NUM_NAV
+  num_interactions: int = NUM_INTERACTIONS
+
+  def setup(self):
+    c = self.config
+    if self.agent not in AGENTS:
+      raise ValueError(f"Unknown agent {self.agent!r}; valid agents: {AGENTS}")
+    if self.agent == "gt":
+      self.object_encoder = GroundTruthEncoder(c)
+    else:
+      self.object_encoder = ConvEncoder(c.patch_conv_specs, c.obj_dim, c.conv_padding)
+    self.ego_encoder = ConvEncoder(c.ego_conv_specs, c.ego_width, c.conv_padding)
+    self.loc_encoder = MLP((c.loc_hidden, c.loc_width), activate_last=True)
+    # eq. 2 has no biases; W_1 relates objects to objects, W_2 the context to objects.
+    self.object_keys = nn.Dense(c.key_dim, use_bias=False)     # W_1^k
+    self.object_queries = nn.Dense(c.key_dim, use_bias=False)  # W_1^q
+    self.context_keys = nn.Dense(c.key_dim, use_bias=False)    # W_2^k
+    self.context_queries = nn.Dense(c.key_dim, use_bias=False)  # W_2^q
+    hidden = (c.q_hidden,) * c.q_layers
+    self.f_int = MLP(hidden + (self.num_interactions,))
+    self.f_nav = MLP(hidden + (self.num_nav,))
+    # Object model (eqs. 7-8).
+    self.action_object = nn.Dense(c.action_dim, use_bias=False)       # W^o
+    self.action_interaction = nn.Dense(c.action_dim, use_bias=False)  # W^b
+    self.f_model = MLP((c.model_hidden, c.obj_dim))
+
+  def encode_objects(self, obs: Observation):
+    """z^{o,i} [B, N, obj_dim]; padded slots are zeroed so their content never leaks."""
+    if self.agent == "gt":
+      z = self.object_encoder(obs.gt_features)
+    else:
+      z = self.object_encoder(obs.patches)
+    return jnp.where(obs.patch_mask[..., None], z, 0.0)
+
+  def encode_context(self, obs: Observation):
+    """z^k = [f_enc^ego(s^ego), f_enc^loc(s^loc)] (App. C.2)."""
+    if obs.ego is None:  # every agent, gt included, keeps the ego context (App. C.2)
+      raise ValueError("Observation.ego is None (symbolic env path): every agent, gt "
+                       "included, encodes the egocentric image; build the env with "
+                       "pixels=True")
+    scale = jnp.array([LOC_POSITION_SCALE] * 3 + [LOC_ANGLE_SCALE] * 3, jnp.float32)
+    loc = obs.loc.astype(jnp.float32) / scale
+    return jnp.concatenate([self.ego_encoder(obs.ego), self.loc_encoder(loc)], axis=-1)
+
+  def __call__(self, obs: Observation) -> QOutput:
+    mask = obs.patch_mask.astype(bool)
+    z_obj = self.encode_objects(obs)                     # [B, N, d_o]
+    z_ctx = self.encode_context(obs)                     # [B, d_ctx]
+    num_slots = z_obj.shape[1]
+    # eq. 2: R(z^{o,i}, Z^o) for every slot, and R(z^k, Z^o) for the navigation head.
+    relation = masked_attention(self.object_queries(z_obj), self.object_keys(z_obj),
+                                z_obj, mask)
+    context_relation = masked_attention(self.context_queries(z_ctx)[:, None, :],
+                                        self.context_keys(z_obj), z_obj, mask)[:, 0]
+    # eq. 3: Q_int per slot from [z^{o,i}, R(z^{o,i}, Z^o), z^k]; Q_nav from [z^k, R(z^k, Z^o)].
+    ctx_per_slot = jnp.broadcast_to(z_ctx[:, None, :], z_ctx.shape[:1] + (num_slots,)
+                                    + z_ctx.shape[1:])
+    q_int = self.f_int(jnp.concatenate([z_obj, relation, ctx_per_slot], axis=-1))
+    q_int = jnp.where(mask[..., None], q_int, -jnp.inf)  # padded slots: never chosen
+    q_nav = self.f_nav(jnp.concatenate([z_ctx, context_relation], axis=-1))
+    q = jnp.concatenate([q_nav, q_int.reshape(q_int.shape[0], -1)], axis=-1)
+    if self.is_initializing():  # create the object-model parameters for every agent
+      zeros = jnp.zeros(z_obj.shape[:1], jnp.int32)
+      self.object_model(z_obj, relation, zeros, zeros)
+    return QOutput(q=q, z_obj=z_obj, relation=relation, context=z_ctx, mask=mask)
+
+  def object_model(self, z_obj, relation, chosen_slot, interaction):
+    """F_i = f_model([z^{o,i}, R(z^{o,i}, Z^o), z^a]) for every slot i (eq. 8).
+
+    z_obj, relation [B, N, d_o]; chosen_slot, interaction int [B] (clipped into range:
+    navigation transitions carry no slot and are masked out by the loss).
+    """
+    num_slots = z_obj.shape[1]
+    slot = jnp.clip(chosen_slot.astype(jnp.int32), 0, num_slots - 1)
+    interaction = jnp.clip(interaction.astype(jnp.int32), 0, self.num_interactions - 1)
+    z_chosen = jnp.take_along_axis(z_obj, slot[:, None, None], axis=1)[:, 0]  # z^{o,c}
+    # eq. 7: z^a = W^o z^{o,c} (*) W^b b (multiplicative action encoding).
+    z_action = self.action_object(z_chosen) * self.action_interaction(
+        jax.nn.one_hot(interaction, self.num_interactions, dtype=z_obj.dtype))
+    z_action = jnp.broadcast_to(z_action[:, None, :], z_action.shape[:1] + (num_slots,)
+                                + z_action.shape[1:])
+    return self.f_model(jnp.concatenate([z_obj, relation, z_action], axis=-1))
+
+
+def make_network(agent: str, preset: str = "cpu", **overrides) -> RelationalObjectDQN:
+  """The network of `agent` ('roma', 'rodqn', 'gt') with a preset ('cpu', 'paper').
+
+  `overrides` replace NetworkConfig fields; `num_nav` / `num_interactions` are accepted too.
+  """
+  if agent not in AGENTS:
+    raise ValueError(f"Unknown agent {agent!r}; valid agents: {AGENTS}")
+  if preset not in NETWORK_PRESETS:
+    raise ValueError(f"Unknown preset {preset!r}; valid presets: {sorted(NETWORK_PRESETS)}")
+  module_fields = {k: overrides.pop(k) for k in ("num_nav", "num_interactions")
+                   if k in overrides}
+  config = NETWORK_PRESETS[preset]
+  if overrides:
+    config = config.replace(**overrides)
+  return RelationalObjectDQN(config=config, agent=agent, **module_fields)

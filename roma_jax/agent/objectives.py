@@ -1,0 +1,146 @@
+"""Losses of ROMA: Double DQN (eq. 1) and the contrastive object model (eqs. 6, 12-14).
+
+Pure functions of arrays (no Flax), batched over a leading batch axis B.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+
+COSINE_EPS = 1e-8
+
+
+def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminated, gamma,
+                    weights=None):
+  """Double DQN squared TD error (eq. 1) -> (loss, aux).
+
+  q, q_next_online, q_next_target [B, A] (padded actions -inf); actions int [B];
+  rewards, terminated [B]; weights [B] optional valid-sample mask.
+  y = r + gamma * (1 - terminated) * Q_old(s', argmax_a Q(s', a)): the online network
+  picks a', the target network values it; truncation bootstraps (only `terminated`
+  cuts it). loss = sum(w * (y - Q(s, a))^2) / max(sum(w), 1).
+  """
+  batch = q.shape[0]
+  weights = jnp.ones((batch,), jnp.float32) if weights is None else weights
+  weights = weights.astype(jnp.float32)
+  next_action = jnp.argmax(q_next_online, axis=-1)  # -inf (padded) entries never win
+  next_value = jnp.take_along_axis(q_next_target, next_action[:, None], axis=-1)[:, 0]
+  # Guard: a -inf next value (only if every action were padded) must not give NaN.
+  bootstrap = jnp.logical_not(terminated.astype(bool)) & jnp.isfinite(next_value)
+  next_value = jnp.where(bootstrap, next_value, 0.0)
+  target = jax.lax.stop_gradient(rewards.astype(jnp.float32) + gamma * next_value)
+  q_taken = jnp.take_along_axis(q, actions.astype(jnp.int32)[:, None], axis=-1)[:, 0]
+  # Masked-out samples may hold a -inf (padded) Q; keep them out of the arithmetic.
+  td_error = jnp.where(weights > 0, q_taken - target, 0.0)
+  loss = jnp.sum(weights * td_error ** 2) / jnp.maximum(jnp.sum(weights), 1.0)
+  aux = dict(td_error=td_error, q_taken=q_taken, target=target, next_action=next_action,
+             q_mean=jnp.sum(jnp.where(weights > 0, q_taken, 0.0) * weights)
+             / jnp.maximum(jnp.sum(weights), 1.0))
+  return loss, aux
+
+
+def cosine_similarity_matrix(a, b):
+  """a [B, N, D], b [B, M, D] -> cos [B, N, M]."""
+  a = a / jnp.maximum(jnp.linalg.norm(a, axis=-1, keepdims=True), COSINE_EPS)
+  b = b / jnp.maximum(jnp.linalg.norm(b, axis=-1, keepdims=True), COSINE_EPS)
+  return jnp.einsum("bnd,bmd->bnm", a, b)
+
+
+def select_positives(z_t, z_next, mask_next):
+  """Positive index [B, N]: the valid next slot with the highest cosine similarity to
+  each z_t^{o,i} (section 4.2). A discrete choice: no gradient flows through it."""
+  cos = cosine_similarity_matrix(jax.lax.stop_gradient(z_t), jax.lax.stop_gradient(z_next))
+  cos = jnp.where(mask_next[:, None, :], cos, -jnp.inf)
+  return jnp.argmax(cos, axis=-1).astype(jnp.int32), jnp.max(cos, axis=-1)
+
+
+def sample_negative_indices(key, mask_next, positive_index, num_negatives):
+  """K negatives per anchor, uniform with replacement over the batch's valid next-step
+  slots (pool of B * N, padding excluded) minus the anchor's own positive.
+
+  Returns (flat indices into the [B * N] pool [B, N, K] int32, has_negatives [B, N]
+  bool: False when the positive is the only valid encoding of the pool).
+  """
+  batch, slots = mask_next.shape
+  pool_valid = mask_next.reshape(-1)
+  num_valid = jnp.sum(pool_valid.astype(jnp.int32))
+  # Valid flat indices first, in order; rank[p] = position of pool entry p among them.
+  valid_order = jnp.argsort(jnp.logical_not(pool_valid), stable=True).astype(jnp.int32)
+  rank = jnp.cumsum(pool_valid.astype(jnp.int32)) - 1
+  positive_flat = jnp.arange(batch, dtype=jnp.int32)[:, None] * slots + positive_index
+  positive_rank = rank[positive_flat]                                     # [B, N]
+  # Draw among num_valid - 1 candidates, then skip over the positive's rank.
+  draw = jax.random.randint(key, (batch, slots, num_negatives), 0,
+                            jnp.maximum(num_valid - 1, 1))
+  draw = jnp.where(draw >= positive_rank[..., None], draw + 1, draw)
+  draw = jnp.clip(draw, 0, batch * slots - 1)
+  return valid_order[draw], jnp.broadcast_to(num_valid > 1, (batch, slots))
+
+
+def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, key, tau,
+                            clip: Optional[float] = 85.0, num_negatives: int = 20,
+                            negative_index=None):
+  """ROMA's contrastive object-model loss (eqs. 6, 12-14; A.1.1) -> (loss, aux).
+
+  F [B, N, D]: object-model predictions for the slots at t (eq. 8); z_t, z_next
+  [B, N, D]: object encodings at t and t+1; mask_t, mask_next [B, N]; is_interaction
+  [B]. Per anchor (valid slot of an interaction transition whose next step has a valid
+  slot): loss = log(1 + sum_k exp(min((F.z_k^- - F.z_+) / tau, clip))) as a logsumexp
+  over [0, s_1..s_K]. The paper's max(., m) is an upper bound, i.e. min (AGENT.md);
+  clip=None leaves it unclipped. `negative_index` [B, N, K] (flat pool indices)
+  overrides the sampling (the key is then unused). Mean over anchors; 0 if none.
+  Padded slots and non-anchors are zeroed first (garbage there changes nothing). To
+  drop invalid replay samples, AND their mask into is_interaction and mask_next.
+
+  aux: num_anchors, positive_cosine (mean over anchors), positive_index [B, N] (next
+  slot chosen as z_+, -1 where no anchor), negative_index [B, N, K] (flat indices into
+  the B * N next-step pool), clip_fraction (share of anchor scores s_k above the clip),
+  per_anchor_loss [B, N] (0 where no anchor).
+  """
+  mask_next = mask_next.astype(bool)
+  has_next = jnp.any(mask_next, axis=-1)
+  anchor = (mask_t.astype(bool) & is_interaction.astype(bool)[:, None]
+            & has_next[:, None])
+  # Zero what is not an anchor / padding so garbage there (even NaN) reaches neither the
+  # value nor the gradient (0 * NaN would poison the backward pass).
+  F = jnp.where(anchor[..., None], F, 0.0)
+  z_t = jnp.where(anchor[..., None], z_t, 0.0)
+  z_next = jnp.where(mask_next[..., None], z_next, 0.0)
+  batch, slots, dim = z_next.shape
+  positive_index, positive_cos = select_positives(z_t, z_next, mask_next)
+
+  if negative_index is None:
+    negative_index, has_negatives = sample_negative_indices(
+        key, mask_next, positive_index, num_negatives)
+  else:
+    has_negatives = jnp.broadcast_to(jnp.sum(mask_next) > 1, (batch, slots))
+  pool = z_next.reshape(batch * slots, dim)
+  # The positive keeps its gradient: only its index was chosen without one.
+  z_positive = jnp.take_along_axis(z_next, positive_index[..., None], axis=1)  # [B, N, D]
+  positive_logit = jnp.sum(F * z_positive, axis=-1)                        # F.z_+
+  negative_logit = jnp.einsum("bnd,bnkd->bnk", F, pool[negative_index])    # F.z_k^-
+  scores = (negative_logit - positive_logit[..., None]) / tau              # s_k (eq. 14)
+  clipped = jnp.zeros(scores.shape, bool) if clip is None else scores > clip
+  if clip is not None:
+    scores = jnp.minimum(scores, clip)
+  scores = jnp.where(has_negatives[..., None], scores, -jnp.inf)  # no negatives: log(1) = 0
+  # log(1 + sum_k exp(s_k)) = logsumexp([0, s_1, ..., s_K]) (eq. 12, stable).
+  per_anchor = jax.nn.logsumexp(
+      jnp.concatenate([jnp.zeros(scores.shape[:-1] + (1,), scores.dtype), scores], -1),
+      axis=-1)
+  count = jnp.sum(anchor.astype(jnp.float32))
+  denom = jnp.maximum(count, 1.0)
+  loss = jnp.sum(jnp.where(anchor, per_anchor, 0.0)) / denom
+  aux = dict(
+      num_anchors=count,
+      positive_cosine=jnp.sum(jnp.where(anchor, positive_cos, 0.0)) / denom,
+      positive_index=jnp.where(anchor, positive_index, -1),
+      negative_index=negative_index,
+      clip_fraction=jnp.sum(jnp.where(anchor[..., None] & has_negatives[..., None],
+                                      clipped, False).astype(jnp.float32))
+      / jnp.maximum(count * negative_index.shape[-1], 1.0),
+      per_anchor_loss=jnp.where(anchor, per_anchor, 0.0),
+  )
+  return loss, aux

@@ -1,0 +1,254 @@
+"""Uniform replay with frame sharing: one stored observation per transition.
+
+Collection uses `roma_jax.env.next_step.NextStepAutoReset`, so per environment the
+observations are one plain sequence o_0, o_1, ... and s_{t+1} of transition t is simply
+the next frame of the same environment. Each environment owns a ring of `length`
+frames (`length = capacity // num_envs + 1`: the newest frame has no successor yet, so
+the ring holds exactly `capacity // num_envs` sampleable transitions when full).
+
+Slot semantics: frame k of an environment holds the observation o_k the agent acted on
+and what happened when it acted: (a_k, r_k, terminated_k, truncated_k, valid_k) with
+valid_k = not is_reset_k. Transition k = (o_k, a_k, r_k, terminated_k, truncated_k,
+o_{k+1}). When an episode ends at step k, o_{k+1} is its true final observation, and
+the step taken from o_{k+1} is a reset step (action ignored), so frame k+1 is invalid:
+a terminal transition never carries the next episode's first observation.
+
+The training loop, per env step (batched over environments):
+
+    obs = ts.observation
+    action = policy(obs)
+    state, ts, is_reset = wrapped.step(key, state, action, params)
+    buffer = replay_add(buffer, obs, action, ts.reward, ts.terminated, ts.truncated,
+                        is_reset)
+
+or collects T steps with `lax.scan` and calls `replay_add_sequence` once. Jit the
+functions that take a buffer with `donate_argnums=0` (or carry the buffer through one
+jitted train step) so the multi-hundred-MB frame arrays are updated in place.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple, Sequence
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from roma_jax.env.types import Observation
+
+OBSERVATION_FIELDS = tuple(f.name for f in dataclasses.fields(Observation))
+PIXEL_FIELDS = ("ego", "patches")
+PIXEL_AGENT_FIELDS = ("ego", "patches", "patch_mask", "loc", "object_index")
+GT_AGENT_FIELDS = ("patch_mask", "loc", "gt_features", "object_index")
+
+
+@struct.dataclass
+class ReplayBuffer:
+  """Per-environment rings of frames; every per-slot array is [num_envs, length].
+
+  Fields not requested at `replay_init` are None in `frames` (not stored)."""
+  frames: Observation       # leaves [num_envs, length, ...]
+  action: jax.Array         # int32
+  reward: jax.Array         # float32
+  terminated: jax.Array     # bool
+  truncated: jax.Array      # bool
+  valid: jax.Array          # bool: the transition starting at this frame is not a reset step
+  write_pos: jax.Array      # int32 scalar: ring slot the next frame goes to (all envs alike)
+  num_frames: jax.Array     # int32 scalar: frames held per env (saturates at length)
+
+  @property
+  def num_envs(self) -> int:
+    return self.action.shape[0]
+
+  @property
+  def length(self) -> int:
+    return self.action.shape[1]
+
+  @property
+  def capacity(self) -> int:
+    """Sampleable transitions when full."""
+    return self.num_envs * (self.length - 1)
+
+
+@struct.dataclass
+class Transition:
+  obs: Observation          # leaves [B, ...]; unstored fields are None
+  action: jax.Array         # int32 [B]
+  reward: jax.Array         # float32 [B]
+  terminated: jax.Array     # bool [B]
+  truncated: jax.Array      # bool [B]
+  next_obs: Observation     # leaves [B, ...]
+  weight: jax.Array         # float32 [B]: 1 for a real sample, 0 for a filler
+
+
+class ObservationBytes(NamedTuple):
+  pixels: int  # uint8 pixel fields (ego, patches) among the stored fields
+  stored: int  # all stored fields
+
+
+def _check_fields(example_obs: Observation, fields: Sequence[str]) -> tuple[str, ...]:
+  fields = tuple(fields)
+  unknown = set(fields) - set(OBSERVATION_FIELDS)
+  if unknown:
+    raise ValueError(f"Unknown observation field(s) {sorted(unknown)}; "
+                     f"valid: {OBSERVATION_FIELDS}")
+  missing = [f for f in fields if getattr(example_obs, f) is None]
+  if missing:
+    raise ValueError(f"Field(s) {missing} are None in the example observation "
+                     "(symbolic env without pixels?)")
+  return fields
+
+
+def _select_fields(obs: Observation, fields: Sequence[str]) -> Observation:
+  return Observation(**{f: (getattr(obs, f) if f in fields else None)
+                        for f in OBSERVATION_FIELDS})
+
+
+def _stored_fields(buffer: ReplayBuffer) -> tuple[str, ...]:
+  return tuple(f for f in OBSERVATION_FIELDS if getattr(buffer.frames, f) is not None)
+
+
+def _nbytes(x) -> int:
+  # Works for arrays and ShapeDtypeStructs (e.g. a buffer built under jax.eval_shape).
+  return int(np.prod(x.shape, dtype=np.int64)) * np.dtype(x.dtype).itemsize
+
+
+def replay_init(example_obs: Observation, num_envs: int, capacity: int,
+                fields: Sequence[str] = PIXEL_AGENT_FIELDS) -> ReplayBuffer:
+  """Empty buffer. `example_obs` is ONE env's observation (arrays or ShapeDtypeStructs,
+  e.g. `env.observation_shapes(params)`); `capacity` counts transitions over all envs."""
+  fields = _check_fields(example_obs, fields)
+  if capacity < num_envs:
+    raise ValueError(f"capacity={capacity} must be >= num_envs={num_envs}")
+  length = capacity // num_envs + 1
+  lead = (num_envs, length)
+  frames = Observation(**{
+      f: (jnp.zeros(lead + tuple(getattr(example_obs, f).shape),
+                    getattr(example_obs, f).dtype) if f in fields else None)
+      for f in OBSERVATION_FIELDS})
+  return ReplayBuffer(frames=frames, action=jnp.zeros(lead, jnp.int32),
+                      reward=jnp.zeros(lead, jnp.float32), terminated=jnp.zeros(lead, bool),
+                      truncated=jnp.zeros(lead, bool), valid=jnp.zeros(lead, bool),
+                      write_pos=jnp.int32(0), num_frames=jnp.int32(0))
+
+
+def replay_add(buffer: ReplayBuffer, obs_batch: Observation, action, reward, terminated,
+               truncated, is_reset) -> ReplayBuffer:
+  """Appends one frame per env: o_t (leaves [num_envs, ...]) and what acting on it gave."""
+  add_time = lambda x: None if x is None else jnp.asarray(x)[None]
+  return replay_add_sequence(
+      buffer, jax.tree.map(add_time, obs_batch), add_time(action), add_time(reward),
+      add_time(terminated), add_time(truncated), add_time(is_reset))
+
+
+def replay_add_sequence(buffer: ReplayBuffer, obs: Observation, action, reward, terminated,
+                        truncated, is_reset) -> ReplayBuffer:
+  """Appends T steps at once; everything is time-major: obs leaves [T, num_envs, ...],
+  the rest [T, num_envs] (the layout `lax.scan` collection produces)."""
+  num_steps = jnp.shape(action)[0]  # static
+  length = buffer.length
+  chex.assert_shape(action, (num_steps, buffer.num_envs))
+  obs = _select_fields(obs, _stored_fields(buffer))
+  per_slot = dict(frames=obs, action=jnp.asarray(action, jnp.int32),
+                  reward=jnp.asarray(reward, jnp.float32),
+                  terminated=jnp.asarray(terminated, bool),
+                  truncated=jnp.asarray(truncated, bool),
+                  valid=~jnp.asarray(is_reset, bool))
+  # Only the newest `length` steps survive a chunk longer than the ring; dropping the
+  # rest statically also keeps the scatter indices unique.
+  skip = max(num_steps - length, 0)
+  kept = num_steps - skip
+  slots = (buffer.write_pos + skip + jnp.arange(kept, dtype=jnp.int32)) % length
+
+  def write(stored, new):
+    # [T, num_envs, ...] -> [num_envs, T, ...]; one scatter along the ring axis handles
+    # the wrap-around for any T (in place when the buffer is donated).
+    new = jnp.swapaxes(new[skip:], 0, 1).astype(stored.dtype)
+    return stored.at[:, slots].set(new, unique_indices=True, mode="promise_in_bounds")
+
+  updates = {name: jax.tree.map(write, getattr(buffer, name), value)
+             for name, value in per_slot.items()}
+  return buffer.replace(
+      **updates, write_pos=((buffer.write_pos + num_steps) % length).astype(jnp.int32),
+      num_frames=jnp.minimum(buffer.num_frames + num_steps, length).astype(jnp.int32))
+
+
+def sampleable_mask(buffer: ReplayBuffer) -> jax.Array:
+  """bool [num_envs, length]: transitions `replay_sample` may return: valid, written, and
+  not the newest frame (its successor is not written yet)."""
+  slot = jnp.arange(buffer.length)
+  age = (buffer.write_pos - 1 - slot) % buffer.length  # 0 = newest frame
+  has_successor = (age >= 1) & (age < buffer.num_frames)
+  return buffer.valid & has_successor[None, :]
+
+
+def replay_num_transitions(buffer: ReplayBuffer) -> jax.Array:
+  """int32: number of sampleable transitions (e.g. for a learning-starts threshold)."""
+  return jnp.sum(sampleable_mask(buffer), dtype=jnp.int32)
+
+
+def replay_sample_indices(buffer: ReplayBuffer, key, batch_size: int
+                          ) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """(env_index [B], slot_index [B], weight [B]): uniform over sampleable transitions.
+
+  Rejection with static shapes: 4 * batch_size candidates are drawn uniformly over the
+  frames that have a successor (oldest .. second newest of a uniform env), so only
+  reset-step frames are rejected (about 1 per episode); the first batch_size valid
+  candidates are kept. If fewer are valid, the rest repeat kept ones with weight 0; with
+  no valid candidate at all every weight is 0 (indices point at slot 0: finite data).
+  Each weight-1 sample is exactly uniform; the only bias is that rare short batches carry
+  fewer weight-1 samples, so normalise a loss by max(sum(weight), 1) rather than B.
+  """
+  num_candidates = 4 * batch_size
+  k_env, k_age = jax.random.split(key)
+  env_idx = jax.random.randint(k_env, (num_candidates,), 0, buffer.num_envs)
+  # Candidate frames: ages 1 .. num_frames - 1 (0 = newest, which has no successor).
+  num_with_successor = jnp.maximum(buffer.num_frames - 1, 1)
+  age = 1 + jax.random.randint(k_age, (num_candidates,), 0, num_with_successor)
+  slot_idx = (buffer.write_pos - 1 - age) % buffer.length
+  # Same as sampleable_mask(buffer)[env_idx, slot_idx] without building the full mask.
+  ok = buffer.valid[env_idx, slot_idx] & (age < buffer.num_frames)
+  order = jnp.argsort(~ok, stable=True)  # valid candidates first, in draw order
+  num_ok = jnp.sum(ok)
+  row = jnp.arange(batch_size)
+  pick = order[jnp.where(row < num_ok, row, row % jnp.maximum(num_ok, 1))]
+  weight = (row < num_ok).astype(jnp.float32)
+  no_sample = num_ok == 0
+  env_idx = jnp.where(no_sample, 0, env_idx[pick])
+  slot_idx = jnp.where(no_sample, 0, slot_idx[pick])
+  return env_idx.astype(jnp.int32), slot_idx.astype(jnp.int32), weight
+
+
+def replay_gather(buffer: ReplayBuffer, env_idx, slot_idx, weight) -> Transition:
+  """Transitions starting at the given frames; s_{t+1} is the next frame of the ring."""
+  next_idx = (slot_idx + 1) % buffer.length
+  at = lambda idx: (lambda x: x[env_idx, idx])
+  return Transition(obs=jax.tree.map(at(slot_idx), buffer.frames),
+                    action=buffer.action[env_idx, slot_idx],
+                    reward=buffer.reward[env_idx, slot_idx],
+                    terminated=buffer.terminated[env_idx, slot_idx],
+                    truncated=buffer.truncated[env_idx, slot_idx],
+                    next_obs=jax.tree.map(at(next_idx), buffer.frames),
+                    weight=weight)
+
+
+def replay_sample(buffer: ReplayBuffer, key, batch_size: int) -> Transition:
+  """Uniform batch of sampleable transitions (see `replay_sample_indices` for weights).
+  `batch_size` is static: jit with `static_argnames="batch_size"`."""
+  return replay_gather(buffer, *replay_sample_indices(buffer, key, batch_size))
+
+
+def replay_bytes_per_transition(buffer: ReplayBuffer) -> float:
+  """Bytes of every buffer array divided by the transitions it holds when full."""
+  return sum(_nbytes(x) for x in jax.tree.leaves(buffer)) / buffer.capacity
+
+
+def observation_bytes(example_obs: Observation,
+                      fields: Sequence[str] = PIXEL_AGENT_FIELDS) -> ObservationBytes:
+  """Raw bytes of one observation: its pixel fields and all `fields` (the stored ones)."""
+  fields = _check_fields(example_obs, fields)
+  size = lambda f: _nbytes(getattr(example_obs, f))
+  return ObservationBytes(pixels=sum(size(f) for f in fields if f in PIXEL_FIELDS),
+                          stored=sum(size(f) for f in fields))

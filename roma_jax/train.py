@@ -1,0 +1,302 @@
+"""ROMA's training system (paper Algorithm 1) as one jitted program, PureJaxRL style.
+
+`make_train(config)` returns pure functions:
+  init(key) -> TrainState
+  train_step(state) -> (state, metrics)   # collect T steps x num_envs, insert, m updates
+  evaluate(state, key) -> metrics         # 5K frames at epsilon 0.1 (section 5.2)
+All of them jit once and vmap over seeds (`jax.vmap(init)(keys)`); the Python loop in
+launch/train.py only logs, evaluates, checkpoints and prints progress.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Optional
+
+import chex
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+import roma_jax.env as grid
+from roma_jax import replay as rb
+from roma_jax.agent import networks, objectives
+from roma_jax.env import objects as O
+from roma_jax.env.next_step import NextStepAutoReset
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+  """Everything a run depends on (Table 3 and C.1 defaults; AGENT.md resolutions)."""
+  task: str = "toast_bread"
+  agent: str = "roma"                 # roma | rodqn | gt
+  preset: str = "cpu"                 # env + network sizes: cpu | paper
+  randomize_layout: bool = False
+  num_envs: int = 10                  # parallel agents (paper C.1)
+  collect_steps: int = 500            # per env between update phases: T = 5000 samples
+  total_steps: int = 500_000          # environment samples
+  updates_per_collect: int = 500      # m: not stated in the paper; chosen by measurement
+  batch_size: int = 50
+  replay_capacity: int = 200_000
+  learning_rate: float = 1e-3         # C.1 says 1e-3, Table 3 says 1.8e-5: configurable
+  weight_decay: float = 1e-2
+  adam_b1: float = 0.9
+  adam_b2: float = 0.999
+  max_grad_norm: float = 0.076
+  gamma: float = 0.99
+  target_smoothing: float = 0.00067   # eta_2, soft target update after every gradient step
+  epsilon_start: float = 1.0
+  epsilon_end: float = 0.1
+  epsilon_decay_steps: int = 500_000
+  eval_epsilon: float = 0.1
+  eval_every: int = 25_000            # environment steps
+  eval_frames: int = 5_000
+  model_tau: float = 8.75e-5
+  model_clip: Optional[float] = 85.0  # the paper's m (an upper bound: min); None = off
+  model_negatives: int = 20
+  model_beta: float = 1e-3
+  max_episode_steps: int = 500
+
+  @property
+  def samples_per_step(self) -> int:
+    return self.num_envs * self.collect_steps
+
+  @property
+  def num_train_steps(self) -> int:
+    return -(-self.total_steps // self.samples_per_step)
+
+  def replace(self, **kw) -> "TrainConfig":
+    unknown = set(kw) - {f.name for f in dataclasses.fields(self)}
+    if unknown:
+      raise ValueError(f"Unknown TrainConfig field(s) {sorted(unknown)}; valid fields: "
+                       f"{sorted(f.name for f in dataclasses.fields(self))}")
+    return dataclasses.replace(self, **kw)
+
+  def validate(self) -> "TrainConfig":
+    grid.get_task(self.task)
+    if self.agent not in networks.AGENTS:
+      raise ValueError(f"Unknown agent {self.agent!r}; valid agents: {', '.join(networks.AGENTS)}")
+    if self.preset not in grid.PRESETS:
+      raise ValueError(f"Unknown preset {self.preset!r}; valid presets: {sorted(grid.PRESETS)}")
+    for name in ("num_envs", "collect_steps", "total_steps", "updates_per_collect",
+                 "batch_size", "replay_capacity", "eval_every", "eval_frames"):
+      if getattr(self, name) <= 0:
+        raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+    if self.eval_every % self.samples_per_step:
+      raise ValueError(f"eval_every={self.eval_every} must be a multiple of num_envs x "
+                       f"collect_steps = {self.samples_per_step}")
+    if self.replay_capacity < self.samples_per_step:
+      raise ValueError(f"replay_capacity={self.replay_capacity} < samples per collection "
+                       f"({self.samples_per_step})")
+    return self
+
+
+@struct.dataclass
+class TrainState:
+  params: Any
+  target_params: Any
+  opt_state: Any
+  buffer: rb.ReplayBuffer
+  env_state: Any              # batched NextStepAutoReset state
+  obs: grid.Observation       # batched current observation
+  episode_return: chex.Array  # [num_envs] running return of the current episodes
+  key: chex.Array
+  env_steps: chex.Array       # int32: samples collected so far
+  updates: chex.Array         # int32: gradient steps so far
+
+
+def replay_fields(agent: str) -> tuple[str, ...]:
+  # The gt agent reads object features, the others pixels: store only what is read.
+  if agent == "gt":  # App. C.2: gt features replace the patches; the ego image stays context
+    return ("ego", "patch_mask", "loc", "gt_features", "object_index")
+  return ("ego", "patches", "patch_mask", "loc", "object_index")
+
+
+def valid_action_mask(patch_mask: chex.Array) -> chex.Array:
+  """[..., 8 + N*8]: navigation always, interactions only on visible slots."""
+  inter = jnp.repeat(patch_mask, O.NUM_INTERACTIONS, axis=-1)
+  nav = jnp.ones(patch_mask.shape[:-1] + (O.NUM_NAV,), bool)
+  return jnp.concatenate([nav, inter], axis=-1)
+
+
+def epsilon_greedy(key, q, patch_mask, epsilon):
+  """Greedy on q (padded slots are -inf), else uniform over the valid actions only."""
+  k_explore, k_action = jax.random.split(key)
+  valid = valid_action_mask(patch_mask)
+  random_action = jax.random.categorical(k_action, jnp.where(valid, 0.0, -jnp.inf))
+  greedy = jnp.argmax(q, axis=-1)
+  explore = jax.random.uniform(k_explore, greedy.shape) < epsilon
+  return jnp.where(explore, random_action, greedy).astype(jnp.int32)
+
+
+def make_train(config: TrainConfig):
+  config = config.validate()
+  env, env_params = grid.make(config.task, preset=config.preset,
+                              randomize=config.randomize_layout,
+                              max_steps=config.max_episode_steps)
+  wrapper = NextStepAutoReset(env)
+  network = networks.make_network(config.agent, config.preset)
+  optimizer = optax.chain(
+      optax.clip_by_global_norm(config.max_grad_norm),
+      optax.adamw(config.learning_rate, b1=config.adam_b1, b2=config.adam_b2,
+                  weight_decay=config.weight_decay))
+  n = config.num_envs
+  fields = replay_fields(config.agent)
+  v_reset = jax.vmap(wrapper.reset, in_axes=(0, None))
+  v_step = jax.vmap(wrapper.step, in_axes=(0, 0, 0, None))
+
+  def epsilon_at(env_steps):
+    frac = jnp.clip(env_steps / config.epsilon_decay_steps, 0.0, 1.0)
+    return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
+
+  def init(key) -> TrainState:
+    k_net, k_env, k_state = jax.random.split(key, 3)
+    env_state, ts = v_reset(jax.random.split(k_env, n), env_params)
+    obs = ts.observation
+    params = network.init(k_net, obs)
+    one_obs = jax.tree.map(lambda x: x[0], obs)
+    buffer = rb.replay_init(one_obs, n, config.replay_capacity, fields)
+    return TrainState(params=params, target_params=params, opt_state=optimizer.init(params),
+                      buffer=buffer, env_state=env_state, obs=obs,
+                      episode_return=jnp.zeros(n), key=k_state, env_steps=jnp.int32(0),
+                      updates=jnp.int32(0))
+
+  # ------------------------------------------------------------------ collection
+  def collect(state: TrainState):
+    def one_step(carry, _):
+      state, stats = carry
+      key, k_act, k_env = jax.random.split(state.key, 3)
+      q = network.apply(state.params, state.obs).q
+      eps = epsilon_at(state.env_steps)
+      actions = epsilon_greedy(k_act, q, state.obs.patch_mask, eps)
+      env_state, ts, is_reset = v_step(jax.random.split(k_env, n), state.env_state, actions,
+                                       env_params)
+      buffer = rb.replay_add(state.buffer, state.obs, actions, ts.reward, ts.terminated,
+                             ts.truncated, is_reset)
+      ret = state.episode_return + jnp.where(is_reset, 0.0, ts.reward)
+      done = (ts.terminated | ts.truncated) & ~is_reset
+      stats = dict(episodes=stats["episodes"] + jnp.sum(done),
+                   successes=stats["successes"] + jnp.sum(done & ts.terminated),
+                   return_sum=stats["return_sum"] + jnp.sum(jnp.where(done, ret, 0.0)),
+                   interactions=stats["interactions"] + jnp.sum((actions >= O.NUM_NAV) & ~is_reset))
+      state = state.replace(buffer=buffer, env_state=env_state, obs=ts.observation,
+                            episode_return=jnp.where(done, 0.0, ret), key=key,
+                            env_steps=state.env_steps + n)
+      return (state, stats), None
+
+    zero = dict(episodes=jnp.int32(0), successes=jnp.int32(0), return_sum=jnp.float32(0.0),
+                interactions=jnp.int32(0))
+    (state, stats), _ = jax.lax.scan(one_step, (state, zero), None, length=config.collect_steps)
+    return state, stats
+
+  # ------------------------------------------------------------------ learning
+  def loss_fn(params, target_params, batch: rb.Transition, key):
+    out = network.apply(params, batch.obs)
+    out_next = network.apply(params, batch.next_obs)          # Double-Q argmax and z_{t+1}
+    out_target = network.apply(target_params, batch.next_obs)
+    dqn_loss, _ = objectives.double_dqn_loss(
+        out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
+        config.gamma, weights=batch.weight)
+    q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
+    metrics = dict(dqn_loss=dqn_loss, q_mean=jnp.sum(q_taken * batch.weight)
+                   / jnp.maximum(jnp.sum(batch.weight), 1.0))
+    loss = dqn_loss
+    if config.agent == "roma":
+      # Algorithm 1, lines 6-8: the object model only on object-interaction transitions.
+      is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
+      slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
+      interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
+      forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
+                               method=type(network).object_model)
+      model_loss, model_aux = objectives.contrastive_object_loss(
+          forecast, out.z_obj, out_next.z_obj, out.mask,
+          out_next.mask & (batch.weight > 0)[:, None],  # filler samples give no negatives
+          is_interaction, key,
+          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives)
+      loss = loss + config.model_beta * model_loss              # eq. 9
+      metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
+                     positive_cosine=model_aux["positive_cosine"])
+    return loss, metrics
+
+  def update(state: TrainState, _):
+    key, k_sample, k_loss = jax.random.split(state.key, 3)
+    batch = rb.replay_sample(state.buffer, k_sample, config.batch_size)
+    grads, metrics = jax.grad(loss_fn, has_aux=True)(state.params, state.target_params, batch,
+                                                     k_loss)
+    updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    # Soft target update after every gradient step (C.1, Algorithm 1 line 12).
+    target = optax.incremental_update(params, state.target_params, config.target_smoothing)
+    metrics["grad_norm"] = optax.global_norm(grads)
+    state = state.replace(params=params, target_params=target, opt_state=opt_state, key=key,
+                          updates=state.updates + 1)
+    return state, metrics
+
+  def train_step(state: TrainState):
+    state, stats = collect(state)
+    state, metrics = jax.lax.scan(update, state, None, length=config.updates_per_collect)
+    metrics = jax.tree.map(jnp.mean, metrics)
+    episodes = jnp.maximum(stats["episodes"], 1)
+    metrics.update(env_steps=state.env_steps, updates=state.updates,
+                   epsilon=epsilon_at(state.env_steps), train_episodes=stats["episodes"],
+                   train_success_rate=stats["successes"] / episodes,
+                   train_return=stats["return_sum"] / episodes,
+                   interaction_fraction=stats["interactions"] / config.samples_per_step)
+    return state, metrics
+
+  # ------------------------------------------------------------------ evaluation
+  eval_steps = -(-config.eval_frames // n)
+
+  def evaluate(state: TrainState, key) -> dict:
+    """Section 5.2: eval_frames frames at epsilon 0.1 from fresh episodes; success rate =
+    completed / finished episodes, return = mean return of finished episodes."""
+    k_reset, key = jax.random.split(key)
+    env_state, ts = v_reset(jax.random.split(k_reset, n), env_params)
+
+    def one_step(carry, _):
+      env_state, obs, key, ret, stats = carry
+      key, k_act, k_env = jax.random.split(key, 3)
+      q = network.apply(state.params, obs).q
+      actions = epsilon_greedy(k_act, q, obs.patch_mask, config.eval_epsilon)
+      env_state, ts, is_reset = v_step(jax.random.split(k_env, n), env_state, actions, env_params)
+      ret = ret + jnp.where(is_reset, 0.0, ts.reward)
+      done = (ts.terminated | ts.truncated) & ~is_reset
+      stats = (stats[0] + jnp.sum(done), stats[1] + jnp.sum(done & ts.terminated),
+               stats[2] + jnp.sum(jnp.where(done, ret, 0.0)))
+      return (env_state, ts.observation, key, jnp.where(done, 0.0, ret), stats), None
+
+    init_carry = (env_state, ts.observation, key, jnp.zeros(n),
+                  (jnp.int32(0), jnp.int32(0), jnp.float32(0.0)))
+    (_, _, _, _, (episodes, successes, return_sum)), _ = jax.lax.scan(
+        one_step, init_carry, None, length=eval_steps)
+    finished = jnp.maximum(episodes, 1)
+    return dict(env_steps=state.env_steps, success_rate=successes / finished,
+                episode_return=return_sum / finished, episodes=episodes)
+
+  return Trainer(init=init, train_step=train_step, evaluate=evaluate, config=config, env=env,
+                 env_params=env_params, network=network)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+  """What make_train returns: pure functions plus the objects they close over."""
+  init: Any
+  train_step: Any
+  evaluate: Any
+  config: TrainConfig
+  env: Any
+  env_params: Any
+  network: Any
+
+
+def shard_over_seeds(tree, num_seeds: int):
+  """Places a seed-vmapped pytree with its leading (seed) axis split over the local
+  devices (jax.sharding); jit then runs each device's seeds there. No-op on one device."""
+  devices = jax.devices()
+  if len(devices) == 1:
+    return tree
+  if num_seeds % len(devices):
+    raise ValueError(f"num_seeds={num_seeds} must be a multiple of the {len(devices)} devices")
+  mesh = jax.sharding.Mesh(devices, ("seed",))
+  sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seed"))
+  return jax.device_put(tree, sharding)

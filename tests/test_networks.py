@@ -1,0 +1,243 @@
+"""Relational Object-DQN: shapes, masking, equivariance, input isolation, object model."""
+from __future__ import annotations
+
+import functools
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import roma_jax
+from roma_jax.agent import (AGENTS, NETWORK_PRESETS, RelationalObjectDQN, make_network,
+                            masked_attention)
+from roma_jax.env import core
+from roma_jax.env.types import Observation
+
+NUM_SLOTS = 20
+NUM_ACTIONS = 8 + NUM_SLOTS * 8
+
+
+def random_obs(seed: int, num_valid, batch: int = 3, ego: int = 16, patch: int = 8):
+  """Random batched observation; row b has its first num_valid[b] slots valid."""
+  rng = np.random.default_rng(seed)
+  num_valid = np.broadcast_to(np.asarray(num_valid), (batch,))
+  mask = np.arange(NUM_SLOTS)[None, :] < num_valid[:, None]
+  n = (batch, NUM_SLOTS)
+  gt = np.stack([rng.integers(0, 32, n), rng.integers(0, 32, n), rng.integers(-2, 32, n),
+                 rng.uniform(0, 5, n)] + [rng.integers(0, 2, n) for _ in range(3)]
+                + [rng.integers(0, 3, n)] + [rng.integers(0, 2, n) for _ in range(5)]
+                + [rng.integers(0, 3, n)], axis=-1).astype(np.float32)
+  return Observation(
+      ego=jnp.asarray(rng.integers(0, 256, (batch, ego, ego, 1)), jnp.uint8),
+      patches=jnp.asarray(rng.integers(0, 256, (batch, NUM_SLOTS, patch, patch, 1)),
+                          jnp.uint8),
+      patch_mask=jnp.asarray(mask),
+      loc=jnp.asarray(np.concatenate([rng.uniform(0, 5, (batch, 3)),
+                                      rng.uniform(-90, 270, (batch, 3))], -1), jnp.float32),
+      gt_features=jnp.asarray(gt),
+      object_index=jnp.asarray(np.where(mask, np.arange(NUM_SLOTS), -1), jnp.int32))
+
+
+def fast_init(net, obs):
+  """Real initialisation; the rbg key compiles ~3x faster than threefry on CPU."""
+  return jax.jit(net.init)(jax.random.key(0, impl="unsafe_rbg"), obs)
+
+
+def random_params(net, obs, seed: int = 0):
+  """Parameters of the right structure, LeCun-scaled normal draws (no compilation)."""
+  rng = np.random.default_rng(seed)
+  shapes = jax.eval_shape(net.init, jax.random.key(0), obs)
+  scaled = lambda s: rng.normal(size=s.shape) / np.sqrt(np.prod(s.shape[:-1]))
+  return jax.tree.map(lambda s: jnp.asarray(scaled(s), s.dtype), shapes)
+
+
+@functools.lru_cache(maxsize=None)
+def network(agent: str):
+  """(module, params, jitted forward, jitted object model) for the cpu preset."""
+  net = make_network(agent)
+  params = fast_init(net, random_obs(0, 5))
+  forward = jax.jit(net.apply)
+  model = jax.jit(functools.partial(net.apply, method=RelationalObjectDQN.object_model))
+  return net, params, forward, model
+
+
+def q_int(q):
+  return np.asarray(q[:, 8:]).reshape(q.shape[0], NUM_SLOTS, 8)
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_shapes_cpu_preset(agent):
+  net, params, forward, model = network(agent)
+  obs = random_obs(1, [0, 4, 20])
+  out = forward(params, obs)
+  c = net.config
+  chex.assert_shape(out.q, (3, NUM_ACTIONS))
+  chex.assert_shape([out.z_obj, out.relation], (3, NUM_SLOTS, c.obj_dim))
+  chex.assert_shape(out.context, (3, 2 * c.ctx_dim))
+  chex.assert_shape(out.mask, (3, NUM_SLOTS))
+  chex.assert_type([out.q, out.z_obj, out.relation, out.context], jnp.float32)
+  # init created the object-model parameters too (eqs. 7-8).
+  assert {"f_model", "action_object", "action_interaction"} <= set(params["params"])
+  F = model(params, out.z_obj, out.relation, jnp.array([0, 1, 19]), jnp.array([0, 3, 7]))
+  chex.assert_shape(F, (3, NUM_SLOTS, c.obj_dim))
+  chex.assert_tree_all_finite(F)
+
+
+def test_rodqn_is_the_roma_network():
+  """rodqn differs from roma only by its training objective: same parameters and outputs
+  (so the remaining tests check roma and gt only)."""
+  obs = random_obs(1, [0, 4, 20])
+  shapes = lambda agent: jax.eval_shape(make_network(agent).init, jax.random.key(0), obs)
+  chex.assert_trees_all_equal_shapes_and_dtypes(shapes("rodqn"), shapes("roma"))
+  out = jax.eval_shape(make_network("rodqn").apply, network("roma")[1], obs)
+  chex.assert_shape(out.q, (3, NUM_ACTIONS))
+
+
+@pytest.mark.parametrize("preset,ego,patch", [("cpu", 16, 8), ("paper", 84, 32)])
+def test_random_observations_match_the_environment(preset, ego, patch):
+  config = roma_jax.env.get_preset(preset)
+  spec = jax.eval_shape(  # the env's real observation, without compiling anything
+      lambda: core.reset(config, jax.random.key(0),
+                         roma_jax.env.make_params("toast_bread", config))[1].observation)
+  ours = jax.tree.map(lambda x: x[0], random_obs(0, 3, ego=ego, patch=patch))
+  chex.assert_trees_all_equal_shapes_and_dtypes(spec, ours)
+
+
+def test_paper_preset_forward():
+  obs = random_obs(0, 6, batch=1, ego=84, patch=32)  # the env's paper sizes
+  c = NETWORK_PRESETS["paper"]
+  assert c.context_dim == 768  # z^k = [ego 512, loc 256]
+  for agent in AGENTS:
+    net = make_network(agent, "paper")
+    params = random_params(net, obs)
+    if agent == "rodqn":  # roma's network (test_rodqn_is_the_roma_network): shapes only
+      out = jax.eval_shape(net.apply, params, obs)
+    else:
+      out = jax.jit(net.apply)(params, obs)
+      chex.assert_tree_all_finite(out.q[:, :8 + 6 * 8])
+    chex.assert_shape(out.q, (1, NUM_ACTIONS))
+    chex.assert_shape(out.z_obj, (1, NUM_SLOTS, 512))
+    chex.assert_shape(out.context, (1, c.context_dim))
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_padded_slots_are_minus_inf_and_never_argmax(agent):
+  _, params, forward, _ = network(agent)
+  obs = random_obs(2, [1, 7, 13])
+  q = forward(params, obs).q
+  mask = np.asarray(obs.patch_mask)
+  qi = q_int(q)
+  assert np.all(qi[~mask] == -np.inf)
+  assert np.all(np.isfinite(qi[mask])) and np.all(np.isfinite(np.asarray(q[:, :8])))
+  best = np.asarray(jnp.argmax(q, axis=-1))
+  best_slot = (best - 8) // 8
+  assert np.all((best < 8) | mask[np.arange(3), best_slot])
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_all_invalid_observation_is_finite(agent):
+  _, params, forward, model = network(agent)
+  out = forward(params, random_obs(3, 0))
+  chex.assert_tree_all_finite([out.q[:, :8], out.relation, out.z_obj, out.context])
+  np.testing.assert_array_equal(np.asarray(out.relation), 0.0)
+  assert np.all(np.asarray(out.q[:, 8:]) == -np.inf)
+  chex.assert_tree_all_finite(model(params, out.z_obj, out.relation, jnp.zeros(3, int),
+                                    jnp.zeros(3, int)))
+
+
+def test_masked_attention_single_valid_slot_returns_it():
+  rng = np.random.default_rng(0)
+  keys = jnp.asarray(rng.normal(size=(2, 5, 4)), jnp.float32)
+  values = jnp.asarray(rng.normal(size=(2, 5, 3)), jnp.float32)
+  mask = jnp.zeros((2, 5), bool).at[0, 2].set(True).at[1, 4].set(True)
+  out = jax.jit(masked_attention)(keys, keys, values, mask)
+  np.testing.assert_allclose(out[0], np.broadcast_to(values[0, 2], (5, 3)), rtol=1e-6)
+  np.testing.assert_allclose(out[1], np.broadcast_to(values[1, 4], (5, 3)), rtol=1e-6)
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_padded_slot_content_is_ignored(agent):
+  _, params, forward, _ = network(agent)
+  obs = random_obs(4, [3, 9, 0])
+  garbage = random_obs(5, [3, 9, 0])
+  pad = ~obs.patch_mask
+  noisy = obs.replace(
+      patches=jnp.where(pad[..., None, None, None], garbage.patches, obs.patches),
+      gt_features=jnp.where(pad[..., None], garbage.gt_features * 7 + 3, obs.gt_features))
+  a, b = forward(params, obs), forward(params, noisy)
+  np.testing.assert_array_equal(np.asarray(a.q), np.asarray(b.q))
+  np.testing.assert_array_equal(np.asarray(a.relation), np.asarray(b.relation))
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_slot_permutation_equivariance(agent):
+  _, params, forward, _ = network(agent)
+  obs = random_obs(6, [6, 12, 20])
+  perm = np.random.default_rng(0).permutation(NUM_SLOTS)
+  permuted = obs.replace(patches=obs.patches[:, perm], gt_features=obs.gt_features[:, perm],
+                         patch_mask=obs.patch_mask[:, perm],
+                         object_index=obs.object_index[:, perm])
+  a, b = forward(params, obs), forward(params, permuted)
+  np.testing.assert_allclose(q_int(b.q), q_int(a.q)[:, perm], rtol=1e-5, atol=1e-5)
+  np.testing.assert_allclose(b.q[:, :8], a.q[:, :8], rtol=1e-5, atol=1e-5)
+  np.testing.assert_allclose(b.relation, a.relation[:, perm], rtol=1e-5, atol=1e-5)
+
+
+def test_gt_agent_never_reads_patches():
+  _, params, forward, _ = network("gt")
+  obs = random_obs(7, [5, 10, 20])
+  a = forward(params, obs)
+  b = forward(params, obs.replace(patches=random_obs(8, 20).patches))
+  np.testing.assert_array_equal(np.asarray(a.q), np.asarray(b.q))
+  c = jax.jit(make_network("gt").apply)(params, obs.replace(patches=None))  # not needed
+  np.testing.assert_allclose(c.q, a.q, rtol=1e-6)
+  with pytest.raises(ValueError, match="pixels=True"):  # but the ego context is
+    jax.eval_shape(make_network("gt").apply, params, obs.replace(ego=None))
+
+
+def test_pixel_agents_never_read_gt_features():
+  _, params, forward, _ = network("roma")
+  obs = random_obs(9, [5, 10, 20])
+  a = forward(params, obs)
+  b = forward(params, obs.replace(gt_features=random_obs(10, 20).gt_features * 3))
+  np.testing.assert_array_equal(np.asarray(a.q), np.asarray(b.q))
+  # ...while their patches do matter.
+  c = forward(params, obs.replace(patches=random_obs(11, 20).patches))
+  assert not np.allclose(np.asarray(c.q[:, :8]), np.asarray(a.q[:, :8]))
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_object_model_depends_on_slot_and_interaction(agent):
+  _, params, forward, model = network(agent)
+  out = forward(params, random_obs(12, 10))
+  f = lambda slot, inter: np.asarray(model(params, out.z_obj, out.relation,
+                                           jnp.full(3, slot), jnp.full(3, inter)))
+  base = f(0, 1)
+  assert not np.allclose(base, f(2, 1), atol=1e-6)   # another chosen object
+  assert not np.allclose(base, f(0, 4), atol=1e-6)   # another interaction
+  np.testing.assert_allclose(base, f(0, 1))          # deterministic
+
+
+def test_forward_compiles_once():
+  net, params, _, _ = network("roma")
+
+  @jax.jit
+  @chex.assert_max_traces(n=1)
+  def greedy(params, obs):
+    return jnp.argmax(net.apply(params, obs).q, axis=-1)
+
+  for seed in range(3):
+    chex.assert_shape(greedy(params, random_obs(20 + seed, seed * 5)), (3,))
+
+
+def test_make_network_rejects_unknown_names():
+  with pytest.raises(ValueError, match="roma"):
+    make_network("dqn")
+  with pytest.raises(ValueError, match="paper"):
+    make_network("roma", preset="gpu")
+  with pytest.raises(ValueError, match="obj_dim"):
+    make_network("roma", obj_width=3)
+  net = make_network("rodqn", obj_dim=32, q_layers=1, num_interactions=8)
+  assert net.config.obj_dim == 32 and net.config.q_layers == 1
