@@ -131,9 +131,14 @@ def main(argv):
       raise app.UsageError(f"--resume: no checkpoint at {ckpt_path}")
     with open(config_path) as f:
       saved = json.load(f)
-    if saved != json.loads(json.dumps(run_info)):
+    # A resumed run may be extended (another --total_steps); everything else must match.
+    comparable = lambda info: {**info, "config": {k: v for k, v in info["config"].items()
+                                                  if k != "total_steps"}}
+    if comparable(saved) != comparable(json.loads(json.dumps(run_info))):
       raise app.UsageError(f"--resume: the flags differ from the run in {FLAGS.logdir} "
                            f"(saved {config_path}); rerun with the same flags")
+    with open(config_path, "w") as f:
+      json.dump(run_info, f, indent=2)
   else:
     if os.path.exists(ckpt_path):
       raise app.UsageError(f"{FLAGS.logdir} already holds a run; pass --resume to continue it "

@@ -96,7 +96,10 @@ class NetworkConfig:
 
 NETWORK_PRESETS = {
     # Fast CPU default for 16x16 ego images and 8x8 patches.
-    "cpu": NetworkConfig(),
+    # Dense encoders on the tiny cpu images: XLA:CPU convolutions (and their gradients)
+    # made an update 5.6x slower (60.6 vs 10.9 ms at batch 50) and would not fit a
+    # 500K-sample run into 15 minutes on 2 cores; the paper preset keeps Table 2's CNNs.
+    "cpu": NetworkConfig(patch_convs=(), ego_convs=()),
     # Table 2 widths for 84x84 ego / 32x32 patches. VALID (Nature-DQN) padding: ego
     # 84->20->9->7 (flatten 3136), patches 32->15->6->2 (flatten 256); Table 2's 9216 and
     # 4096 are unreachable from these inputs. z^k = [ego 512, loc 256] = 768, the width

@@ -1,0 +1,156 @@
+"""The one-jit training system: compile once, seeds, resume, checkpoints, launcher."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from absl.testing import flagsaver
+
+from roma_jax import checkpoint, train
+
+TINY = train.TrainConfig(task="make_coffee_nt", agent="roma", num_envs=2, collect_steps=16,
+                         updates_per_collect=4, batch_size=8, replay_capacity=256,
+                         eval_every=32, eval_frames=32, total_steps=64)
+
+
+@pytest.fixture(scope="module")
+def trainer():
+  return train.make_train(TINY)
+
+
+@pytest.fixture(scope="module")
+def vmapped(trainer):
+  return (jax.jit(jax.vmap(trainer.init)), jax.jit(jax.vmap(trainer.train_step)))
+
+
+def _seeds(*seeds):
+  return jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
+
+
+def test_train_step_compiles_once_and_counts(trainer):
+  step = jax.jit(chex.assert_max_traces(trainer.train_step, n=1))
+  state = jax.jit(trainer.init)(jax.random.key(0))
+  for k in range(3):
+    state, metrics = step(state)
+  chex.assert_shape(metrics["dqn_loss"], ())
+  assert int(state.env_steps) == 3 * TINY.samples_per_step
+  assert int(state.updates) == 3 * TINY.updates_per_collect
+  assert np.isfinite(float(metrics["dqn_loss"])) and np.isfinite(float(metrics["model_loss"]))
+  # epsilon is annealed linearly from 1 towards 0.1 over epsilon_decay_steps
+  expected = 1.0 - 0.9 * 3 * TINY.samples_per_step / TINY.epsilon_decay_steps
+  np.testing.assert_allclose(float(metrics["epsilon"]), expected, rtol=1e-6)
+
+
+def test_seeds_diverge_and_match_single_runs(trainer, vmapped):
+  init_v, step_v = vmapped
+  state = init_v(_seeds(0, 1))
+  for _ in range(2):
+    state, _ = step_v(state)
+  leaves = jax.tree.leaves(state.params)
+  assert any(not np.allclose(l[0], l[1]) for l in leaves), "seeds must differ"
+  assert not np.array_equal(np.asarray(state.buffer.action[0]),
+                            np.asarray(state.buffer.action[1])), "seeds must act differently"
+  # Seed 1 of the vmapped run equals seed 1 run alone (to float tolerance).
+  single = jax.jit(trainer.init)(jax.random.key(1))
+  step = jax.jit(trainer.train_step)
+  for _ in range(2):
+    single, _ = step(single)
+  chex.assert_trees_all_close(jax.tree.map(lambda x: x[1], state.params), single.params,
+                              rtol=1e-2, atol=5e-4)  # vmap may reorder float sums
+  np.testing.assert_array_equal(np.asarray(state.buffer.action[1]),
+                                np.asarray(single.buffer.action))
+
+
+def test_checkpoint_resume_is_exact(trainer, tmp_path):
+  step = jax.jit(trainer.train_step)
+  state = jax.jit(trainer.init)(jax.random.key(3))
+  state, _ = step(state)
+  path = str(tmp_path / "ckpt.msgpack")
+  checkpoint.save(path, state)
+  uninterrupted, _ = step(state)
+  restored = checkpoint.restore(path, jax.jit(trainer.init)(jax.random.key(99)))
+  resumed, _ = step(restored)
+  chex.assert_trees_all_equal(jax.tree.map(np.asarray, resumed.params),
+                              jax.tree.map(np.asarray, uninterrupted.params))
+  np.testing.assert_array_equal(np.asarray(resumed.buffer.action),
+                                np.asarray(uninterrupted.buffer.action))
+
+
+def test_corrupt_checkpoint_fails_clearly(trainer, tmp_path):
+  path = tmp_path / "bad.msgpack"
+  path.write_bytes(b"not a checkpoint")
+  with pytest.raises(ValueError, match="corrupt"):
+    checkpoint.restore(str(path), jax.jit(trainer.init)(jax.random.key(0)))
+  assert path.read_bytes() == b"not a checkpoint"  # left untouched
+
+
+def test_bad_config_values():
+  with pytest.raises(ValueError, match="valid agents"):
+    TINY.replace(agent="dqn").validate()
+  with pytest.raises(ValueError, match="valid tasks"):
+    TINY.replace(task="boil_water").validate()
+  with pytest.raises(ValueError, match="eval_every"):
+    TINY.replace(eval_every=33).validate()
+  with pytest.raises(ValueError, match="Unknown TrainConfig field"):
+    TINY.replace(learning_rat=1e-3)
+
+
+# ----------------------------------------------------------------------- launcher
+_LAUNCH_FLAGS = dict(task="make_coffee_nt", agent="roma", num_envs=2, collect_steps=16,
+                     updates_per_collect=4, batch_size=8, replay_capacity=256, eval_every=32,
+                     eval_frames=32, checkpoint_every=32)
+
+
+def _run_launcher(**flag_values):
+  from absl import flags
+  from launch import train as launcher
+  flags.FLAGS.unparse_flags()
+  flags.FLAGS(["launch.train"])
+  with flagsaver.flagsaver(**flag_values):
+    launcher.main(["launch.train"])
+
+
+def _rows(logdir):
+  with open(os.path.join(logdir, "metrics.csv")) as f:
+    return list(csv.DictReader(f))
+
+
+def test_launcher_writes_metrics_and_resume_matches(tmp_path):
+  full = str(tmp_path / "full")
+  _run_launcher(logdir=full, total_steps=64, num_seeds=2, **_LAUNCH_FLAGS)
+  rows = _rows(full)
+  assert {"env_steps", "success_rate", "return", "loss"} <= set(rows[0])
+  # One row per evaluation per seed: at 0, 32 and 64 steps for seeds 0 and 1.
+  assert [(int(r["env_steps"]), int(r["seed"])) for r in rows] == [
+      (0, 0), (0, 1), (32, 0), (32, 1), (64, 0), (64, 1)]
+  assert json.load(open(os.path.join(full, "config.json")))["seeds"] == [0, 1]
+  # A run stopped half way and resumed ends exactly like the uninterrupted one.
+  part = str(tmp_path / "part")
+  _run_launcher(logdir=part, total_steps=32, num_seeds=2, **_LAUNCH_FLAGS)
+  _run_launcher(logdir=part, total_steps=64, num_seeds=2, resume=True, **_LAUNCH_FLAGS)
+  drop_wall = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+  assert drop_wall(_rows(part)) == drop_wall(rows)
+  assert (open(os.path.join(part, "checkpoint.msgpack"), "rb").read()
+          == open(os.path.join(full, "checkpoint.msgpack"), "rb").read())
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--agent=dqn"], "roma"),
+    (["--task=boil_water"], "toast_bread"),
+    (["--preset=huge"], "paper"),
+    (["--num_seeds=0"], "num_seeds"),
+])
+def test_launcher_rejects_bad_flags(args, message, tmp_path):
+  out = subprocess.run([sys.executable, "-m", "launch.train", f"--logdir={tmp_path}"] + args,
+                       capture_output=True, text=True, timeout=120,
+                       cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  assert out.returncode != 0
+  assert message in out.stderr + out.stdout
