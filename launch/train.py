@@ -187,8 +187,7 @@ def main(argv):
     log.append(rows)
     return rows
 
-  if start_steps == 0:
-    rows = do_eval(state, 0)
+  rows = do_eval(state, 0) if start_steps == 0 else []
   steps = start_steps
   while steps < config.total_steps:
     state, metrics = train_step(state)
@@ -209,11 +208,10 @@ def main(argv):
             f"ETA {eta / 60:5.1f} min", flush=True)
     if steps % FLAGS.checkpoint_every == 0 or steps >= config.total_steps:
       checkpoint.save(ckpt_path, state)
-  final = [r for r in rows]
+  final = ", ".join(f"seed {r['seed']}: {r['success_rate']:.1%}" for r in rows) or "n/a"
   print(f"done: {config.agent} on {config.task}, {steps:,} samples/seed in "
-        f"{(time.time() - t0) / 60:.1f} min; final success rate "
-        + ", ".join(f"seed {r['seed']}: {r['success_rate']:.1%}" for r in final)
-        + f"; metrics in {os.path.join(FLAGS.logdir, 'metrics.csv')}")
+        f"{(time.time() - t0) / 60:.1f} min; final success rate {final}; metrics in "
+        f"{os.path.join(FLAGS.logdir, 'metrics.csv')}")
   if tb is not None:
     tb.close()
 

@@ -154,3 +154,33 @@ def test_launcher_rejects_bad_flags(args, message, tmp_path):
                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
   assert out.returncode != 0
   assert message in out.stderr + out.stdout
+
+
+_SHARDED_SCRIPT = r"""
+import jax, jax.numpy as jnp, numpy as np, chex
+from roma_jax import train
+assert len(jax.devices()) == 2, jax.devices()
+config = train.TrainConfig(task="make_coffee_nt", agent="rodqn", num_envs=2, collect_steps=8,
+                           updates_per_collect=2, batch_size=4, replay_capacity=64,
+                           eval_every=16, eval_frames=16, total_steps=32)
+trainer = train.make_train(config)
+keys = jax.vmap(jax.random.key)(jnp.arange(2, dtype=jnp.uint32))
+state = jax.jit(jax.vmap(trainer.init))(keys)
+sharded = train.shard_over_seeds(state, 2)
+step = jax.jit(jax.vmap(trainer.train_step))
+sharded, _ = step(sharded)
+plain, _ = step(state)
+leaf = jax.tree.leaves(sharded.params)[0]
+assert len(leaf.sharding.device_set) == 2, leaf.sharding
+chex.assert_trees_all_close(jax.device_get(sharded.params), jax.device_get(plain.params),
+                            rtol=1e-2, atol=5e-4)
+print("SHARDED_OK")
+"""
+
+
+def test_seed_axis_shards_over_devices():
+  """With 2 (forced host) devices the seed axis is split across them, same results."""
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  out = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT], capture_output=True, text=True,
+                       timeout=600, env=env)
+  assert "SHARDED_OK" in out.stdout, out.stderr[-3000:]

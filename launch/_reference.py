@@ -1,0 +1,307 @@
+"""A Python-loop ("the CleanRL way") reference for `python -m launch.benchmark --suite=train`.
+
+Same work as one fused `Trainer.train_step`, done the usual way:
+  * a gymnasium vector env (`make_vec(..., vectorization_mode="vector_entry_point")`,
+    same-step auto-reset, `info["final_obs_batch"]`) stepped from Python every env step;
+  * epsilon-greedy actions from a jitted forward of the SAME network and params, called
+    from Python once per env step (train.epsilon_greedy, same epsilon schedule);
+  * a NumPy ring replay that stores obs AND next_obs per transition (CleanRL / SB3's
+    simple layout; next_obs = the true final observation for finished episodes);
+  * a jitted single gradient update called from Python once per update on a batch sampled
+    with NumPy and transferred to the device.
+
+`make_update` mirrors roma_jax.train's `loss_fn` / `update` (same optimizer chain, same
+losses, same soft target update); `check_against_fused` replays the fused step's gradient
+update with it and compares the resulting parameters, so the two are checked to be the
+same math rather than assumed to be.
+"""
+from __future__ import annotations
+
+import dataclasses
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from roma_jax import replay as rb
+from roma_jax import train
+from roma_jax.agent import objectives
+from roma_jax.env import objects as O
+from roma_jax.env.types import Observation
+
+OBSERVATION_FIELDS = tuple(f.name for f in dataclasses.fields(Observation))
+
+
+# --------------------------------------------------------------------- the update
+def make_optimizer(config: train.TrainConfig):
+  """The optimizer chain of roma_jax.train.make_train."""
+  return optax.chain(
+      optax.clip_by_global_norm(config.max_grad_norm),
+      optax.adamw(config.learning_rate, b1=config.adam_b1, b2=config.adam_b2,
+                  weight_decay=config.weight_decay))
+
+
+def make_update(trainer: train.Trainer):
+  """update(params, target_params, opt_state, batch: rb.Transition, key)
+  -> (params, target_params, opt_state, metrics): ONE gradient step, the math of
+  roma_jax.train's `update` (the replay sample is an input instead of drawn inside)."""
+  config, network = trainer.config, trainer.network
+  optimizer = make_optimizer(config)
+
+  def loss_fn(params, target_params, batch: rb.Transition, key):
+    out = network.apply(params, batch.obs)
+    out_next = network.apply(params, batch.next_obs)
+    out_target = network.apply(target_params, batch.next_obs)
+    dqn_loss, _ = objectives.double_dqn_loss(
+        out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
+        config.gamma, weights=batch.weight)
+    q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
+    metrics = dict(dqn_loss=dqn_loss, q_mean=jnp.sum(q_taken * batch.weight)
+                   / jnp.maximum(jnp.sum(batch.weight), 1.0))
+    loss = dqn_loss
+    if config.agent == "roma":
+      is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
+      slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
+      interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
+      forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
+                               method=type(network).object_model)
+      model_loss, model_aux = objectives.contrastive_object_loss(
+          forecast, out.z_obj, out_next.z_obj, out.mask,
+          out_next.mask & (batch.weight > 0)[:, None],
+          is_interaction, key,
+          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives)
+      loss = loss + config.model_beta * model_loss
+      metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
+                     positive_cosine=model_aux["positive_cosine"])
+    return loss, metrics
+
+  def update(params, target_params, opt_state, batch: rb.Transition, key):
+    grads, metrics = jax.grad(loss_fn, has_aux=True)(params, target_params, batch, key)
+    updates, opt_state = optimizer.update(grads, opt_state, params)
+    params = optax.apply_updates(params, updates)
+    target = optax.incremental_update(params, target_params, config.target_smoothing)
+    metrics["grad_norm"] = optax.global_norm(grads)
+    return params, target, opt_state, metrics
+
+  return update
+
+
+def _max_abs(a, b) -> float:
+  return max(float(jnp.max(jnp.abs(x - y))) for x, y in
+             zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def check_against_fused(trainer: train.Trainer, compiled_step, state, update_jit):
+  """Runs the fused step of a config with updates_per_collect == 1 (donating `state`) and
+  replays its gradient update with `update_jit` on the same batch and key (the key
+  schedule of train.py: collection splits the key in 3 per step and keeps the first,
+  the update splits it into (key, k_sample, k_loss)). Returns (new_state, metrics,
+  report, batch, (params, target_params, opt_state, k_loss)): the update's inputs.
+  """
+  config = trainer.config
+  if config.updates_per_collect != 1:
+    raise ValueError("check_against_fused needs updates_per_collect == 1")
+  copy = lambda tree: jax.tree.map(lambda x: x.copy(), tree)
+  params, target, opt_state, key = copy((state.params, state.target_params, state.opt_state,
+                                         state.key))
+  new_state, metrics = compiled_step(state)
+  for _ in range(config.collect_steps):
+    key = jax.random.split(key, 3)[0]
+  _, k_sample, k_loss = jax.random.split(key, 3)
+  batch = jax.jit(rb.replay_sample, static_argnums=2)(new_state.buffer, k_sample,
+                                                      config.batch_size)
+  ref_params, ref_target, _, ref_metrics = update_jit(params, target, opt_state, batch, k_loss)
+  step_size = _max_abs(new_state.params, params)
+  param_diff = _max_abs(new_state.params, ref_params)
+  report = dict(
+      max_abs_param_change=step_size, max_abs_param_diff=param_diff,
+      max_abs_target_diff=_max_abs(new_state.target_params, ref_target),
+      relative_diff=param_diff / max(step_size, 1e-30),
+      dqn_loss_fused=float(metrics["dqn_loss"]), dqn_loss_reference=float(ref_metrics["dqn_loss"]),
+      grad_norm_fused=float(metrics["grad_norm"]),
+      grad_norm_reference=float(ref_metrics["grad_norm"]))
+  report["match"] = bool(report["relative_diff"] < 1e-3 and np.isclose(
+      report["grad_norm_fused"], report["grad_norm_reference"], rtol=1e-4, atol=1e-7))
+  return new_state, metrics, report, batch, (params, target, opt_state, k_loss)
+
+
+# ------------------------------------------------------------------ NumPy replay
+class NumpyReplay:
+  """CleanRL / SB3-style ring buffer: obs and next_obs stored per transition."""
+
+  def __init__(self, single_obs: dict, capacity: int, fields):
+    self.fields = tuple(fields)
+    self.capacity = capacity
+    alloc = lambda: {f: np.zeros((capacity,) + single_obs[f].shape, single_obs[f].dtype)
+                     for f in self.fields}
+    self.obs, self.next_obs = alloc(), alloc()
+    self.action = np.zeros(capacity, np.int32)
+    self.reward = np.zeros(capacity, np.float32)
+    self.terminated = np.zeros(capacity, bool)
+    self.truncated = np.zeros(capacity, bool)
+    self.pos = 0
+    self.size = 0
+
+  def add(self, obs, next_obs, action, reward, terminated, truncated):
+    n = len(action)
+    idx = (self.pos + np.arange(n)) % self.capacity
+    for f in self.fields:
+      self.obs[f][idx] = obs[f]
+      self.next_obs[f][idx] = next_obs[f]
+    self.action[idx] = action
+    self.reward[idx] = reward
+    self.terminated[idx] = terminated
+    self.truncated[idx] = truncated
+    self.pos = (self.pos + n) % self.capacity
+    self.size = min(self.size + n, self.capacity)
+
+  def sample(self, rng: np.random.Generator, batch_size: int) -> dict:
+    idx = rng.integers(0, self.size, batch_size)
+    return dict(obs={f: v[idx] for f, v in self.obs.items()},
+                next_obs={f: v[idx] for f, v in self.next_obs.items()},
+                action=self.action[idx], reward=self.reward[idx],
+                terminated=self.terminated[idx], truncated=self.truncated[idx])
+
+  def bytes_per_transition(self) -> float:
+    arrays = [*self.obs.values(), *self.next_obs.values(), self.action, self.reward,
+              self.terminated, self.truncated]
+    return sum(a.nbytes for a in arrays) / self.capacity
+
+
+def to_observation(obs: dict, fields) -> Observation:
+  """Gym dict (patch_mask int8) -> Observation (patch_mask bool); traceable."""
+  get = lambda f: (jnp.asarray(obs[f]).astype(bool) if f == "patch_mask"
+                   else jnp.asarray(obs[f]))
+  return Observation(**{f: (get(f) if f in fields else None) for f in OBSERVATION_FIELDS})
+
+
+# ------------------------------------------------------------------ the Python loop
+def _summary(times: list[float], per: int) -> dict:
+  return dict(times_s=times, per=per, best_s=min(times) / per,
+              median_s=statistics.median(times) / per)
+
+
+def run_reference(trainer: train.Trainer, params, target_params, opt_state, make_vec,
+                  num_steps: int, num_updates: int, chunks: int, seed: int) -> dict:
+  """Times `num_steps` Python-loop env steps (in `chunks` timings) and `num_updates`
+  Python-called gradient updates; returns per-step and per-update seconds (best and
+  median over the chunks) plus compile/first-call times and the replay's size."""
+  config, network = trainer.config, trainer.network
+  fields = train.replay_fields(config.agent)
+  n, batch_size = config.num_envs, config.batch_size
+  update = make_update(trainer)
+
+  def act(params, obs, key, epsilon):
+    key, k = jax.random.split(key)
+    o = to_observation(obs, fields)
+    q = network.apply(params, o).q
+    return train.epsilon_greedy(k, q, o.patch_mask, epsilon), key
+
+  def learn(params, target_params, opt_state, batch, key):
+    key, k = jax.random.split(key)
+    b = rb.Transition(obs=to_observation(batch["obs"], fields),
+                      action=jnp.asarray(batch["action"]),
+                      reward=jnp.asarray(batch["reward"]),
+                      terminated=jnp.asarray(batch["terminated"]),
+                      truncated=jnp.asarray(batch["truncated"]),
+                      next_obs=to_observation(batch["next_obs"], fields),
+                      weight=jnp.ones((batch_size,), jnp.float32))
+    params, target_params, opt_state, metrics = update(params, target_params, opt_state, b, k)
+    return params, target_params, opt_state, metrics, key
+
+  act, learn = jax.jit(act), jax.jit(learn)
+  envs, note = make_vec(n)
+  try:
+    rng = np.random.default_rng(seed)
+    key = jax.random.key(seed)
+    obs, _ = envs.reset(seed=seed)
+    replay = NumpyReplay({f: obs[f][0] for f in fields}, config.replay_capacity, fields)
+    env_steps = 0
+
+    def epsilon():
+      frac = min(max(env_steps / config.epsilon_decay_steps, 0.0), 1.0)
+      return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
+
+    def env_step():
+      nonlocal obs, key, env_steps
+      actions, key = act(params, {f: obs[f] for f in fields}, key, epsilon())
+      actions = np.asarray(actions)
+      next_obs, reward, terminated, truncated, info = envs.step(actions)
+      real_next = next_obs
+      if "_final_obs" in info and np.any(info["_final_obs"]):
+        done = info["_final_obs"]
+        final = info["final_obs_batch"]
+        real_next = {f: np.where(done.reshape((-1,) + (1,) * (next_obs[f].ndim - 1)),
+                                 final[f], next_obs[f]) for f in fields}
+      replay.add(obs, real_next, actions, reward, terminated, truncated)
+      obs = next_obs
+      env_steps += n
+
+    t0 = time.perf_counter()
+    env_step()                      # compiles act and the env's step
+    first_step_s = time.perf_counter() - t0
+    for _ in range(4):
+      env_step()
+    per_chunk = max(1, num_steps // chunks)
+    step_times = []
+    for _ in range(chunks):
+      t0 = time.perf_counter()
+      for _ in range(per_chunk):
+        env_step()
+      step_times.append(time.perf_counter() - t0)
+
+    state = (params, target_params, opt_state)
+    t0 = time.perf_counter()
+    *state, metrics, key = learn(*state, replay.sample(rng, batch_size), key)
+    jax.block_until_ready(metrics)
+    first_update_s = time.perf_counter() - t0
+    per_chunk_u = max(1, num_updates // chunks)
+    update_times = []
+    for _ in range(chunks):
+      t0 = time.perf_counter()
+      for _ in range(per_chunk_u):
+        *state, metrics, key = learn(*state, replay.sample(rng, batch_size), key)
+      jax.block_until_ready((state, metrics))
+      update_times.append(time.perf_counter() - t0)
+    result = dict(
+        first_step_s=first_step_s, first_update_s=first_update_s,
+        step=_summary(step_times, per_chunk), update=_summary(update_times, per_chunk_u),
+        env_steps=per_chunk * chunks, updates=per_chunk_u * chunks,
+        replay_bytes_per_transition=replay.bytes_per_transition(),
+        final_dqn_loss=float(metrics["dqn_loss"]))
+    if note:
+      result["note"] = note
+    return result
+  finally:
+    envs.close()
+
+
+# ------------------------------------------------------------------ matmul peak
+def matmul_peak(n: int = 1024, calls: int = 20, repeats: int = 3) -> dict:
+  """GFLOP/s of a jitted float32 [n, n] @ [n, n] (2 n^3 flops), best of `repeats` timings
+  of `calls` back-to-back calls."""
+  ka, kb = jax.random.split(jax.random.key(0))
+  a = jax.random.normal(ka, (n, n), jnp.float32)
+  b = jax.random.normal(kb, (n, n), jnp.float32)
+  dot = jax.jit(jnp.dot)
+  jax.block_until_ready(dot(a, b))
+  times = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    for _ in range(calls):
+      c = dot(a, b)
+    jax.block_until_ready(c)
+    times.append(time.perf_counter() - t0)
+  flops = 2.0 * n ** 3 * calls
+  return dict(n=n, calls=calls, times_s=times, best_gflops=flops / min(times) / 1e9,
+              median_gflops=flops / statistics.median(times) / 1e9)
+
+
+def flops_of(compiled) -> float | None:
+  ca = compiled.cost_analysis()
+  if isinstance(ca, (list, tuple)):
+    ca = ca[0] if ca else {}
+  return None if not ca or "flops" not in ca else float(ca["flops"])
