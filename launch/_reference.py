@@ -18,7 +18,6 @@ same math rather than assumed to be.
 from __future__ import annotations
 
 import dataclasses
-import statistics
 import time
 
 import jax
@@ -179,125 +178,121 @@ def to_observation(obs: dict, fields) -> Observation:
 
 
 # ------------------------------------------------------------------ the Python loop
-def _summary(times: list[float], per: int) -> dict:
-  return dict(times_s=times, per=per, best_s=min(times) / per,
-              median_s=statistics.median(times) / per)
+class PythonLoopReference:
+  """The Python-loop reference of one trainer's config, on the trainer's params.
 
+  Construction builds the vector env, the NumPy replay and the jitted act / learn
+  functions and runs 5 env steps and one update (compiling them; timed as
+  `first_step_s` / `first_update_s`). `collect(k)` and `learn(k)` then time k env steps
+  (10 envs each) or k updates (ended with block_until_ready) and return seconds, so a
+  benchmark can interleave them with other timings. Call `close()` at the end.
+  """
 
-def run_reference(trainer: train.Trainer, params, target_params, opt_state, make_vec,
-                  num_steps: int, num_updates: int, chunks: int, seed: int) -> dict:
-  """Times `num_steps` Python-loop env steps (in `chunks` timings) and `num_updates`
-  Python-called gradient updates; returns per-step and per-update seconds (best and
-  median over the chunks) plus compile/first-call times and the replay's size."""
-  config, network = trainer.config, trainer.network
-  fields = train.replay_fields(config.agent)
-  n, batch_size = config.num_envs, config.batch_size
-  update = make_update(trainer)
+  def __init__(self, trainer: train.Trainer, params, target_params, opt_state, make_vec,
+               seed: int):
+    config, network = trainer.config, trainer.network
+    self.config = config
+    self.fields = fields = train.replay_fields(config.agent)
+    n, batch_size = config.num_envs, config.batch_size
+    update = make_update(trainer)
 
-  def act(params, obs, key, epsilon):
-    key, k = jax.random.split(key)
-    o = to_observation(obs, fields)
-    q = network.apply(params, o).q
-    return train.epsilon_greedy(k, q, o.patch_mask, epsilon), key
+    def act(params, obs, key, epsilon):
+      key, k = jax.random.split(key)
+      o = to_observation(obs, fields)
+      q = network.apply(params, o).q
+      return train.epsilon_greedy(k, q, o.patch_mask, epsilon), key
 
-  def learn(params, target_params, opt_state, batch, key):
-    key, k = jax.random.split(key)
-    b = rb.Transition(obs=to_observation(batch["obs"], fields),
-                      action=jnp.asarray(batch["action"]),
-                      reward=jnp.asarray(batch["reward"]),
-                      terminated=jnp.asarray(batch["terminated"]),
-                      truncated=jnp.asarray(batch["truncated"]),
-                      next_obs=to_observation(batch["next_obs"], fields),
-                      weight=jnp.ones((batch_size,), jnp.float32))
-    params, target_params, opt_state, metrics = update(params, target_params, opt_state, b, k)
-    return params, target_params, opt_state, metrics, key
+    def learn(params, target_params, opt_state, batch, key):
+      key, k = jax.random.split(key)
+      b = rb.Transition(obs=to_observation(batch["obs"], fields),
+                        action=jnp.asarray(batch["action"]),
+                        reward=jnp.asarray(batch["reward"]),
+                        terminated=jnp.asarray(batch["terminated"]),
+                        truncated=jnp.asarray(batch["truncated"]),
+                        next_obs=to_observation(batch["next_obs"], fields),
+                        weight=jnp.ones((batch_size,), jnp.float32))
+      params, target_params, opt_state, metrics = update(params, target_params, opt_state, b,
+                                                         k)
+      return params, target_params, opt_state, metrics, key
 
-  act, learn = jax.jit(act), jax.jit(learn)
-  envs, note = make_vec(n)
-  try:
-    rng = np.random.default_rng(seed)
-    key = jax.random.key(seed)
-    obs, _ = envs.reset(seed=seed)
-    replay = NumpyReplay({f: obs[f][0] for f in fields}, config.replay_capacity, fields)
-    env_steps = 0
-
-    def epsilon():
-      frac = min(max(env_steps / config.epsilon_decay_steps, 0.0), 1.0)
-      return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
-
-    def env_step():
-      nonlocal obs, key, env_steps
-      actions, key = act(params, {f: obs[f] for f in fields}, key, epsilon())
-      actions = np.asarray(actions)
-      next_obs, reward, terminated, truncated, info = envs.step(actions)
-      real_next = next_obs
-      if "_final_obs" in info and np.any(info["_final_obs"]):
-        done = info["_final_obs"]
-        final = info["final_obs_batch"]
-        real_next = {f: np.where(done.reshape((-1,) + (1,) * (next_obs[f].ndim - 1)),
-                                 final[f], next_obs[f]) for f in fields}
-      replay.add(obs, real_next, actions, reward, terminated, truncated)
-      obs = next_obs
-      env_steps += n
-
+    self._act, self._learn = jax.jit(act), jax.jit(learn)
+    self.params = params  # acting params (collection runs before the updates)
+    self.train_state = (params, target_params, opt_state)
+    self.envs, self.note = make_vec(n)
+    self.rng = np.random.default_rng(seed)
+    self.key = jax.random.key(seed)
+    self.obs, _ = self.envs.reset(seed=seed)
+    self.replay = NumpyReplay({f: self.obs[f][0] for f in fields}, config.replay_capacity,
+                              fields)
+    self.env_steps = 0
+    self.metrics = None
     t0 = time.perf_counter()
-    env_step()                      # compiles act and the env's step
-    first_step_s = time.perf_counter() - t0
+    self._env_step()
+    self.first_step_s = time.perf_counter() - t0
     for _ in range(4):
-      env_step()
-    per_chunk = max(1, num_steps // chunks)
-    step_times = []
-    for _ in range(chunks):
-      t0 = time.perf_counter()
-      for _ in range(per_chunk):
-        env_step()
-      step_times.append(time.perf_counter() - t0)
+      self._env_step()
+    self.first_update_s = self.learn(1)
 
-    state = (params, target_params, opt_state)
+  def _epsilon(self) -> float:
+    c = self.config
+    frac = min(max(self.env_steps / c.epsilon_decay_steps, 0.0), 1.0)
+    return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
+
+  def _env_step(self):
+    obs = self.obs
+    actions, self.key = self._act(self.params, {f: obs[f] for f in self.fields}, self.key,
+                                  self._epsilon())
+    actions = np.asarray(actions)
+    next_obs, reward, terminated, truncated, info = self.envs.step(actions)
+    real_next = next_obs
+    if "_final_obs" in info and np.any(info["_final_obs"]):
+      done, final = info["_final_obs"], info["final_obs_batch"]
+      real_next = {f: np.where(done.reshape((-1,) + (1,) * (next_obs[f].ndim - 1)),
+                               final[f], next_obs[f]) for f in self.fields}
+    self.replay.add(obs, real_next, actions, reward, terminated, truncated)
+    self.obs = next_obs
+    self.env_steps += self.config.num_envs
+
+  def collect(self, num_steps: int) -> float:
     t0 = time.perf_counter()
-    *state, metrics, key = learn(*state, replay.sample(rng, batch_size), key)
-    jax.block_until_ready(metrics)
-    first_update_s = time.perf_counter() - t0
-    per_chunk_u = max(1, num_updates // chunks)
-    update_times = []
-    for _ in range(chunks):
-      t0 = time.perf_counter()
-      for _ in range(per_chunk_u):
-        *state, metrics, key = learn(*state, replay.sample(rng, batch_size), key)
-      jax.block_until_ready((state, metrics))
-      update_times.append(time.perf_counter() - t0)
-    result = dict(
-        first_step_s=first_step_s, first_update_s=first_update_s,
-        step=_summary(step_times, per_chunk), update=_summary(update_times, per_chunk_u),
-        env_steps=per_chunk * chunks, updates=per_chunk_u * chunks,
-        replay_bytes_per_transition=replay.bytes_per_transition(),
-        final_dqn_loss=float(metrics["dqn_loss"]))
-    if note:
-      result["note"] = note
-    return result
-  finally:
-    envs.close()
+    for _ in range(num_steps):
+      self._env_step()
+    return time.perf_counter() - t0
+
+  def learn(self, num_updates: int) -> float:
+    state, key, metrics = self.train_state, self.key, None
+    t0 = time.perf_counter()
+    for _ in range(num_updates):
+      *state, metrics, key = self._learn(*state, self.replay.sample(self.rng,
+                                                                   self.config.batch_size),
+                                         key)
+    jax.block_until_ready((state, metrics))
+    seconds = time.perf_counter() - t0
+    self.train_state, self.key, self.metrics = tuple(state), key, metrics
+    return seconds
+
+  def close(self):
+    self.envs.close()
 
 
 # ------------------------------------------------------------------ matmul peak
-def matmul_peak(n: int = 1024, calls: int = 20, repeats: int = 3) -> dict:
-  """GFLOP/s of a jitted float32 [n, n] @ [n, n] (2 n^3 flops), best of `repeats` timings
-  of `calls` back-to-back calls."""
+def matmul_timer(n: int = 1024):
+  """(time_calls, flops_per_call): time_calls(k) times k back-to-back jitted float32
+  [n, n] @ [n, n] products (2 n^3 flops each; compiled and warmed up here)."""
   ka, kb = jax.random.split(jax.random.key(0))
   a = jax.random.normal(ka, (n, n), jnp.float32)
   b = jax.random.normal(kb, (n, n), jnp.float32)
   dot = jax.jit(jnp.dot)
   jax.block_until_ready(dot(a, b))
-  times = []
-  for _ in range(repeats):
+
+  def time_calls(calls: int) -> float:
     t0 = time.perf_counter()
     for _ in range(calls):
       c = dot(a, b)
     jax.block_until_ready(c)
-    times.append(time.perf_counter() - t0)
-  flops = 2.0 * n ** 3 * calls
-  return dict(n=n, calls=calls, times_s=times, best_gflops=flops / min(times) / 1e9,
-              median_gflops=flops / statistics.median(times) / 1e9)
+    return time.perf_counter() - t0
+
+  return time_calls, 2.0 * n ** 3
 
 
 def flops_of(compiled) -> float | None:

@@ -32,6 +32,9 @@ Suites (one function each, registered in `SUITES`):
       epsilon-greedy forward per step, NumPy obs+next_obs ring replay, jitted single
       update per call on a NumPy batch; --reference_steps env steps and 60 updates
       timed; its cost of one default train step vs the fused step.
+    Everything is compiled and warmed up first, then timed in --train_steps_timed
+    interleaved rounds (every part once per round), so load on a shared machine hits
+    every figure alike and the ratios stay fair.
   Writes <out>/train_<preset>_<agent>.json and .md.
 """
 from __future__ import annotations
@@ -68,9 +71,10 @@ flags.DEFINE_bool("gym", True, "Also benchmark the gymnasium vector env (env sui
 flags.DEFINE_integer("seed", 0, "PRNG seed.")
 flags.DEFINE_enum("agent", "roma", ["roma", "rodqn", "gt"], "Agent (train suite).")
 flags.DEFINE_integer("train_steps_timed", 2, "Timed calls of the default fused train step "
-                     "(train suite; after one untimed call).")
+                     "(train suite; after one untimed call): the number of interleaved "
+                     "timing rounds.")
 flags.DEFINE_integer("reference_steps", 200, "Env steps of the Python-loop reference's timed "
-                     "collection (train suite; split into --repeats timings).")
+                     "collection (train suite; split over the rounds).")
 
 TARGET_STEPS_PER_S = 100_000  # pixel observations, cpu preset, 1024 envs
 TARGET_NUM_ENVS = 1024
@@ -427,13 +431,14 @@ TARGET_SPEEDUP = 10.0       # fused train step vs the Python-loop reference
 TARGET_REPLAY_RATIO = 2.0   # replay bytes per transition / raw uint8 observation bytes
 DECOMP_COLLECT_STEPS = 50
 DECOMP_UPDATES = (1, 41)
-REFERENCE_UPDATES = 60
+REFERENCE_UPDATES = 60      # Python-loop reference updates timed (split over the rounds)
+MATMUL_CALLS = 20           # 1024^3 float32 products per peak timing
 
 
 def _timed_calls(fn, state, calls: int):
   """Calls the (donating) fn(state) -> (state, metrics) `calls` times; per-call seconds."""
   import jax
-  times = []
+  times, metrics = [], None
   for _ in range(calls):
     t0 = time.perf_counter()
     state, metrics = fn(state)
@@ -459,7 +464,13 @@ def _train_table(rows: list[tuple[str, str, str]]) -> str:
 
 
 def suite_train() -> dict:
-  """Fused jitted train step vs a Python-loop reference; projection of a default run."""
+  """Fused jitted train step vs a Python-loop reference; projection of a default run.
+
+  Everything is built, compiled and warmed up first; the timings are then taken in
+  --train_steps_timed interleaved rounds (fused default step, evaluate, the two
+  decomposition configs, reference collection and updates, matmul peak), so that the
+  load of the shared machine affects every figure alike and the ratios stay fair.
+  """
   import jax
   from roma_jax import replay as rb
   from roma_jax import train
@@ -468,12 +479,14 @@ def suite_train() -> dict:
   _ensure_task(FLAGS.task)
   if FLAGS.train_steps_timed < 1 or FLAGS.repeats < 1:
     raise app.UsageError("--train_steps_timed and --repeats must be >= 1")
-  if FLAGS.reference_steps < FLAGS.repeats:
-    raise app.UsageError(f"--reference_steps must be >= --repeats ({FLAGS.repeats})")
+  if FLAGS.reference_steps < FLAGS.train_steps_timed:
+    raise app.UsageError("--reference_steps must be >= --train_steps_timed (one chunk of "
+                         "reference steps per timed round)")
   t_suite = time.perf_counter()
   machine = _machine.describe()
   base = train.TrainConfig(task=FLAGS.task, agent=FLAGS.agent, preset=FLAGS.preset)
   T, m, n = base.collect_steps, base.updates_per_collect, base.num_envs
+  rounds = FLAGS.train_steps_timed
   print(f"train suite: task={FLAGS.task} preset={FLAGS.preset} agent={FLAGS.agent}; default "
         f"TrainConfig: {n} envs x {T} collect steps = {base.samples_per_step} samples, "
         f"{m} updates of batch {base.batch_size} per train step")
@@ -482,7 +495,7 @@ def suite_train() -> dict:
   key = jax.random.key(FLAGS.seed)
   copy = lambda tree: jax.tree.map(lambda x: x.copy(), tree)
 
-  # ---------------------------------------------------------- 1. fused default step
+  # ------------------------------------------------- setup: build, compile, warm up
   trainer = train.make_train(base)
   t0 = time.perf_counter()
   state = jax.jit(trainer.init)(key)
@@ -496,53 +509,81 @@ def suite_train() -> dict:
 
   step, step_compile_s = _compile(jax.jit(trainer.train_step, donate_argnums=0), state)
   state, _, first = _timed_calls(step, state, 1)
-  state, metrics, times = _timed_calls(step, state, FLAGS.train_steps_timed)
-  fused = dict(compile_s=step_compile_s, first_call_s=first[0], **_best_median(times))
-  for k in ("best", "median"):
-    fused[f"{k}_samples_per_s"] = base.samples_per_step / fused[f"{k}_s"]
-    fused[f"{k}_updates_per_s"] = m / fused[f"{k}_s"]
-  print(f"  fused step: compile {step_compile_s:.1f}s, first call {first[0]:.2f}s, "
-        f"best {fused['best_s']:.3f}s median {fused['median_s']:.3f}s per step "
-        f"({_fmt_rate(fused['best_samples_per_s'])} samples/s, "
-        f"{fused['best_updates_per_s']:.1f} updates/s)", flush=True)
-
+  print(f"  fused default step: compile {step_compile_s:.1f}s, first call {first[0]:.2f}s",
+        flush=True)
   eval_key = jax.random.key(FLAGS.seed + 1)
   evaluate, eval_compile_s = _compile(jax.jit(trainer.evaluate), state, eval_key)
   jax.block_until_ready(evaluate(state, eval_key))
-  eval_times = []
-  for i in range(FLAGS.repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(evaluate(state, jax.random.fold_in(eval_key, i)))
-    eval_times.append(time.perf_counter() - t0)
-  evaluation = dict(compile_s=eval_compile_s, frames=base.eval_frames,
-                    **_best_median(eval_times))
   eval_flops_body = ref.flops_of(evaluate)  # one eval-loop step (XLA counts loops once)
-  print(f"  evaluate: compile {eval_compile_s:.1f}s, best {evaluation['best_s']:.3f}s "
-        f"median {evaluation['median_s']:.3f}s per {base.eval_frames} frames", flush=True)
-  del state, step, evaluate
 
-  # ---------------------------------------------------------- decomposition
   update_jit = jax.jit(ref.make_update(trainer))
-  decomp, check, flops_inputs, fused_flops_body = {}, None, None, None
+  progs, decomp_compile, check, flops_inputs, fused_flops_body = {}, {}, None, None, None
   for mm in DECOMP_UPDATES:
     cfg = base.replace(collect_steps=DECOMP_COLLECT_STEPS, updates_per_collect=mm,
                        eval_every=n * DECOMP_COLLECT_STEPS)
     tr = train.make_train(cfg)
     st = jax.jit(tr.init)(key)
-    fn, c_s = _compile(jax.jit(tr.train_step, donate_argnums=0), st)
+    fn, decomp_compile[mm] = _compile(jax.jit(tr.train_step, donate_argnums=0), st)
     if mm == 1:  # the warm-up call doubles as the check of the reference update
       fused_flops_body = ref.flops_of(fn)
       st, _, check, batch, inputs = ref.check_against_fused(tr, fn, st, update_jit)
       flops_inputs = (*inputs[:3], batch, inputs[3])
     else:
       st, _, _ = _timed_calls(fn, st, 1)
-    st, _, times = _timed_calls(fn, st, FLAGS.repeats)
-    decomp[mm] = dict(collect_steps=DECOMP_COLLECT_STEPS, updates_per_collect=mm,
-                      compile_s=c_s, **_best_median(times))
-    print(f"  T={DECOMP_COLLECT_STEPS} m={mm}: compile {c_s:.1f}s, best "
-          f"{decomp[mm]['best_s'] * 1e3:.1f}ms median {decomp[mm]['median_s'] * 1e3:.1f}ms",
-          flush=True)
-    del st, fn
+    progs[mm] = [fn, st]
+  compiled_update, _ = _compile(update_jit, *flops_inputs)
+  flops_update = ref.flops_of(compiled_update)
+  flops_fused_estimate = (None if fused_flops_body is None or eval_flops_body is None
+                          else fused_flops_body - eval_flops_body)
+  print(f"  compiled evaluate ({eval_compile_s:.1f}s) and T={DECOMP_COLLECT_STEPS} "
+        + ", ".join(f"m={mm} ({s:.1f}s)" for mm, s in decomp_compile.items())
+        + f"; reference update == fused update: {check['match']} (max |param diff| "
+        f"{check['max_abs_param_diff']:.1e}, update size {check['max_abs_param_change']:.1e})",
+        flush=True)
+  matmul, matmul_flops = ref.matmul_timer(1024)
+  make_vec = lambda num: _make_vec(FLAGS.task, FLAGS.preset, num)
+  reference = ref.PythonLoopReference(trainer, *ref_inputs, make_vec, FLAGS.seed)
+  print(f"  reference built: first env step {reference.first_step_s:.1f}s, first update "
+        f"{reference.first_update_s:.1f}s (compiles)", flush=True)
+
+  # ------------------------------------------------- timed, interleaved rounds
+  step_chunk = FLAGS.reference_steps // rounds
+  update_chunk = max(1, REFERENCE_UPDATES // rounds)
+  times = dict(fused=[], eval=[], ref_step=[], ref_update=[], matmul=[],
+               **{f"m{mm}": [] for mm in DECOMP_UPDATES})
+  metrics = None
+  for r in range(rounds):
+    state, metrics, t = _timed_calls(step, state, 1)
+    times["fused"] += t
+    t0 = time.perf_counter()
+    jax.block_until_ready(evaluate(state, jax.random.fold_in(eval_key, r)))
+    times["eval"].append(time.perf_counter() - t0)
+    for mm in DECOMP_UPDATES:
+      fn, st = progs[mm]
+      progs[mm][1], _, t = _timed_calls(fn, st, FLAGS.repeats)
+      times[f"m{mm}"] += t
+    times["ref_step"].append(reference.collect(step_chunk) / step_chunk)
+    times["ref_update"].append(reference.learn(update_chunk) / update_chunk)
+    times["matmul"].append(matmul(MATMUL_CALLS) / MATMUL_CALLS)
+    print(f"  round {r + 1}/{rounds}: fused step {times['fused'][-1]:.2f}s, evaluate "
+          f"{times['eval'][-1]:.2f}s, "
+          + ", ".join(f"m={mm} {times[f'm{mm}'][-1] * 1e3:.0f}ms" for mm in DECOMP_UPDATES)
+          + f", reference {times['ref_step'][-1] * 1e3:.2f}ms/step "
+          f"{times['ref_update'][-1] * 1e3:.1f}ms/update, matmul "
+          f"{matmul_flops / times['matmul'][-1] / 1e9:.0f} GFLOP/s", flush=True)
+  reference.close()
+  del progs, state, step, evaluate
+
+  # ------------------------------------------------- 1. fused step and its parts
+  fused = dict(compile_s=step_compile_s, first_call_s=first[0], **_best_median(times["fused"]))
+  for k in ("best", "median"):
+    fused[f"{k}_samples_per_s"] = base.samples_per_step / fused[f"{k}_s"]
+    fused[f"{k}_updates_per_s"] = m / fused[f"{k}_s"]
+  evaluation = dict(compile_s=eval_compile_s, frames=base.eval_frames,
+                    **_best_median(times["eval"]))
+  decomp = {mm: dict(collect_steps=DECOMP_COLLECT_STEPS, updates_per_collect=mm,
+                     compile_s=decomp_compile[mm], **_best_median(times[f"m{mm}"]))
+            for mm in DECOMP_UPDATES}
   lo, hi = DECOMP_UPDATES
   parts = {}
   for k in ("best", "median"):
@@ -550,20 +591,11 @@ def suite_train() -> dict:
     per_collect = (decomp[lo][f"{k}_s"] - per_update) / DECOMP_COLLECT_STEPS
     parts[k] = dict(per_update_s=per_update, per_collect_step_s=per_collect,
                     predicted_default_step_s=T * per_collect + m * per_update)
-  print(f"  per update {parts['best']['per_update_s'] * 1e3:.2f}ms, per collect step "
-        f"({n} envs) {parts['best']['per_collect_step_s'] * 1e3:.3f}ms (best); predicted "
-        f"default step {parts['median']['predicted_default_step_s']:.2f}s vs measured "
-        f"{fused['median_s']:.2f}s (median)")
-  print(f"  reference update == fused update: {check['match']} (max |param diff| "
-        f"{check['max_abs_param_diff']:.2e}, update size {check['max_abs_param_change']:.2e})",
-        flush=True)
 
-  # ---------------------------------------------------------- 3. FLOPs and peak
-  compiled_update, _ = _compile(update_jit, *flops_inputs)
-  flops_update = ref.flops_of(compiled_update)
-  flops_fused_estimate = (None if fused_flops_body is None or eval_flops_body is None
-                          else fused_flops_body - eval_flops_body)
-  peak = ref.matmul_peak(repeats=FLAGS.repeats)
+  # ------------------------------------------------- 3. FLOPs, peak, utilisation
+  peak = dict(n=1024, calls=MATMUL_CALLS, times_s=times["matmul"],
+              best_gflops=matmul_flops / min(times["matmul"]) / 1e9,
+              median_gflops=matmul_flops / statistics.median(times["matmul"]) / 1e9)
   util = {}
   if flops_update:
     util = dict(
@@ -574,28 +606,23 @@ def suite_train() -> dict:
                "next_obs online + target, backward, AdamW; no replay sampling). The fused "
                "estimate is cost(train_step, T=50, m=1) - cost(evaluate): XLA counts a "
                "loop body once, so that is one update + one collect step - one eval step.")
-  print(f"  FLOPs per update {flops_update / 1e9:.3f} GFLOP (fused-derived "
-        f"{(flops_fused_estimate or float('nan')) / 1e9:.3f}); matmul peak "
-        f"{peak['best_gflops']:.1f} GFLOP/s; utilisation update phase "
-        f"{util.get('update_phase', float('nan')):.1%}, whole step "
-        f"{util.get('whole_step', float('nan')):.1%}", flush=True)
 
-  # ---------------------------------------------------------- 5. Python-loop reference
-  make_vec = lambda num: _make_vec(FLAGS.task, FLAGS.preset, num)
-  reference = ref.run_reference(trainer, *ref_inputs, make_vec, FLAGS.reference_steps,
-                                REFERENCE_UPDATES, FLAGS.repeats, FLAGS.seed)
+  # ------------------------------------------------- 5. reference
+  refres = dict(first_step_s=reference.first_step_s, first_update_s=reference.first_update_s,
+                env_steps=step_chunk * rounds, updates=update_chunk * rounds,
+                step=_best_median(times["ref_step"]), update=_best_median(times["ref_update"]),
+                replay_bytes_per_transition=reference.replay.bytes_per_transition(),
+                final_dqn_loss=float(reference.metrics["dqn_loss"]))
+  if reference.note:
+    refres["note"] = reference.note
   for k in ("best", "median"):
-    s_step, s_upd = reference["step"][f"{k}_s"], reference["update"][f"{k}_s"]
-    reference[f"{k}_train_step_s"] = T * s_step + m * s_upd
-    reference[f"{k}_speedup"] = reference[f"{k}_train_step_s"] / fused[f"{k}_s"]
-    reference[f"{k}_collect_speedup"] = s_step / parts[k]["per_collect_step_s"]
-    reference[f"{k}_update_speedup"] = s_upd / parts[k]["per_update_s"]
-  print(f"  reference: {reference['step']['best_s'] * 1e3:.2f}ms per env step ({n} envs), "
-        f"{reference['update']['best_s'] * 1e3:.2f}ms per update (best) -> "
-        f"{reference['median_train_step_s']:.2f}s per default train step (median), fused "
-        f"speedup {reference['median_speedup']:.2f}x", flush=True)
+    s_step, s_upd = refres["step"][f"{k}_s"], refres["update"][f"{k}_s"]
+    refres[f"{k}_train_step_s"] = T * s_step + m * s_upd
+    refres[f"{k}_speedup"] = refres[f"{k}_train_step_s"] / fused[f"{k}_s"]
+    refres[f"{k}_collect_speedup"] = s_step / parts[k]["per_collect_step_s"]
+    refres[f"{k}_update_speedup"] = s_upd / parts[k]["per_update_s"]
 
-  # ---------------------------------------------------------- 2. projection
+  # ------------------------------------------------- 2. projection
   num_evals = 1 + base.total_steps // base.eval_every  # launch/train.py: at 0 and every
   n_steps = base.num_train_steps
   projection = dict(
@@ -613,13 +640,13 @@ def suite_train() -> dict:
                         "100K steps) and Python logging; jit(train_step) without the "
                         "1-seed vmap launch/train.py adds")
 
-  # ---------------------------------------------------------- 4. replay and targets
+  # ------------------------------------------------- 4. replay and targets
   raw = obs_bytes.pixels if FLAGS.agent != "gt" else obs_bytes.stored
   replay = dict(bytes_per_transition=bpt, raw_pixel_obs_bytes=obs_bytes.pixels,
                 stored_obs_bytes=obs_bytes.stored, ratio=bpt / raw,
                 ratio_basis="uint8 ego+patches" if FLAGS.agent != "gt"
                 else "stored observation fields (gt stores float features, not patches)",
-                reference_numpy_bytes_per_transition=reference["replay_bytes_per_transition"],
+                reference_numpy_bytes_per_transition=refres["replay_bytes_per_transition"],
                 buffer_mib=bpt * base.replay_capacity / 2 ** 20)
 
   def target(desc, value, limit, higher_better, fmt):
@@ -628,20 +655,21 @@ def suite_train() -> dict:
                 status=f"{'MET' if met else 'NOT MET'}: {fmt.format(value)}")
 
   targets = dict(
-      run_time=target(f"projected 500K-sample default run <= {TARGET_RUN_MINUTES:g} min",
-                      projection["total_min"], TARGET_RUN_MINUTES, False, "{:.1f} min"),
+      run_time=target(f"projected {base.total_steps:,}-sample default run <= "
+                      f"{TARGET_RUN_MINUTES:g} min", projection["total_min"],
+                      TARGET_RUN_MINUTES, False, "{:.1f} min"),
       speedup=target(f"fused train step >= {TARGET_SPEEDUP:g}x the Python-loop reference "
-                     "(median)", reference["median_speedup"], TARGET_SPEEDUP, True,
-                     "{:.2f}x"),
+                     "(median)", refres["median_speedup"], TARGET_SPEEDUP, True, "{:.2f}x"),
       replay=target(f"replay bytes/transition <= {TARGET_REPLAY_RATIO:g}x raw observation "
                     "bytes", replay["ratio"], TARGET_REPLAY_RATIO, False, "{:.2f}x"))
 
   ms = lambda x: f"{x * 1e3:.2f} ms"
   sec = lambda x: f"{x:.3f} s"
+  ratio = lambda x: f"{x:.2f}x"
   bm = lambda d, f, key="{}_s": (f(d[key.format("best")]), f(d[key.format("median")]))
   rows = [
-      ("fused compile (train_step / evaluate / init incl. run)",
-       f"{step_compile_s:.1f} s / {eval_compile_s:.1f} s / {init_s:.1f} s", ""),
+      ("fused compile: train_step / evaluate (init incl. run)",
+       f"{step_compile_s:.1f} s / {eval_compile_s:.1f} s ({init_s:.1f} s)", ""),
       (f"fused train step ({base.samples_per_step} samples + {m} updates)", *bm(fused, sec)),
       ("fused samples/s", *bm(fused, lambda x: f"{x:,.0f}", "{}_samples_per_s")),
       ("fused updates/s", *bm(fused, lambda x: f"{x:.1f}", "{}_updates_per_s")),
@@ -655,40 +683,39 @@ def suite_train() -> dict:
        sec(parts["best"]["predicted_default_step_s"]),
        sec(parts["median"]["predicted_default_step_s"])),
       (f"evaluate ({base.eval_frames} frames)", *bm(evaluation, sec)),
-      (f"reference per env step ({n} envs)", *bm(reference["step"], ms)),
-      ("reference per update", *bm(reference["update"], ms)),
-      ("reference time of one default train step", *bm(reference, sec, "{}_train_step_s")),
-      ("speedup fused / reference: train step", *bm(reference, lambda x: f"{x:.2f}x",
-                                                     "{}_speedup")),
-      ("speedup: collection per step", *bm(reference, lambda x: f"{x:.2f}x",
-                                           "{}_collect_speedup")),
-      ("speedup: per update", *bm(reference, lambda x: f"{x:.2f}x", "{}_update_speedup")),
+      (f"reference per env step ({n} envs)", *bm(refres["step"], ms)),
+      ("reference per update", *bm(refres["update"], ms)),
+      ("reference time of one default train step", *bm(refres, sec, "{}_train_step_s")),
+      ("speedup fused / reference: train step", *bm(refres, ratio, "{}_speedup")),
+      ("speedup: collection per step", *bm(refres, ratio, "{}_collect_speedup")),
+      ("speedup: per update", *bm(refres, ratio, "{}_update_speedup")),
       ("FLOPs per update (XLA cost analysis)", f"{flops_update / 1e9:.3f} GFLOP",
-       f"fused-derived {(flops_fused_estimate or float('nan')) / 1e9:.3f}"),
+       f"fused-derived {(flops_fused_estimate or float('nan')) / 1e9:.3f} GFLOP"),
       ("matmul peak (f32 1024^3)", f"{peak['best_gflops']:.1f} GFLOP/s",
        f"{peak['median_gflops']:.1f} GFLOP/s"),
-      ("utilisation: update phase / whole step (best)",
+      ("utilisation of the peak: update phase / whole step (best)",
        f"{util.get('update_phase', float('nan')):.1%}",
        f"{util.get('whole_step', float('nan')):.1%}"),
-      ("replay bytes/transition (fused / NumPy reference)",
+      ("replay bytes/transition: fused / NumPy reference",
        f"{bpt:,.0f} / {replay['reference_numpy_bytes_per_transition']:,.0f}",
-       f"raw obs {raw:,} -> {replay['ratio']:.2f}x"),
+       f"raw obs {raw:,} B -> {replay['ratio']:.2f}x"),
       (f"projected {base.total_steps:,}-sample run", f"{projection['total_min']:.1f} min",
-       f"collection {projection['collection_s'] / 60:.1f} min, updates "
+       f"of which collection {projection['collection_s'] / 60:.1f} min, updates "
        f"{projection['updates_s'] / 60:.1f} min, evals {projection['eval_s']:.0f} s, "
        f"compile+init {projection['compile_s'] + init_s:.0f} s"),
   ]
   table = _train_table(rows)
   suite_s = time.perf_counter() - t_suite
+  dominated = (f"the projected run is dominated by {projection['dominant']}: updates "
+               f"{projection['updates_s'] / 60:.1f} min ({n_steps} x {m} x "
+               f"{parts['median']['per_update_s'] * 1e3:.1f} ms), collection "
+               f"{projection['collection_s'] / 60:.1f} min ({n_steps} x {T} x "
+               f"{parts['median']['per_collect_step_s'] * 1e3:.2f} ms)")
   print("\n" + table + "\n")
   for t in targets.values():
     print(f"Target {t['description']}: {t['status']}")
   print(f"Reference update matches the fused update: {check['match']}")
-  if not targets["run_time"]["met"]:
-    print(f"Projected run dominated by {projection['dominant']}: updates "
-          f"{projection['updates_s'] / 60:.1f} min ({m} x "
-          f"{parts['median']['per_update_s'] * 1e3:.1f} ms x {n_steps}), collection "
-          f"{projection['collection_s'] / 60:.1f} min")
+  print(dominated.capitalize())
   print(f"suite wall time {suite_s:.0f} s")
 
   flag_values = {k: FLAGS[k].value for k in ("suite", "task", "preset", "agent",
@@ -700,7 +727,7 @@ def suite_train() -> dict:
       config=dataclasses.asdict(base), num_params=num_params, fused=fused,
       decomposition=dict(configs=[decomp[lo], decomp[hi]], **parts), evaluate=evaluation,
       flops=flops, matmul_peak=peak, utilisation=util, replay=replay,
-      reference=reference, reference_check=check, projection=projection, targets=targets,
+      reference=refres, reference_check=check, projection=projection, targets=targets,
       last_train_metrics={k: float(v) for k, v in jax.device_get(metrics).items()},
       suite_wall_s=suite_s)
   md = "\n".join([
@@ -709,25 +736,24 @@ def suite_train() -> dict:
       f"Command: `{record['command']}`", "",
       f"Default TrainConfig: {n} envs x {T} collect steps = {base.samples_per_step} samples "
       f"and {m} gradient updates of batch {base.batch_size} per train step; "
-      f"{num_params:,} parameters. Fused = `jax.jit(trainer.train_step, donate_argnums=0)` "
-      f"(best / median of {FLAGS.train_steps_timed} calls after an untimed one). Parts from "
-      f"two fused configs with collect_steps={DECOMP_COLLECT_STEPS}: per update = "
-      f"(t(m={hi}) - t(m={lo})) / {hi - lo}, per collect step = (t(m={lo}) - per update) / "
-      f"{DECOMP_COLLECT_STEPS}. Reference = the Python loop of `launch/_reference.py` "
-      f"(gymnasium vector env, jitted forward per step, NumPy obs+next_obs replay, jitted "
-      f"single update per call), {reference['env_steps']} env steps and "
-      f"{reference['updates']} updates timed; its train step = {T} x per step + {m} x per "
-      f"update. Its update reproduces the fused one exactly on the same batch and key "
-      f"(match: {check['match']}, max |param diff| {check['max_abs_param_diff']:.1e}). "
+      f"{num_params:,} parameters. Fused = `jax.jit(trainer.train_step, donate_argnums=0)`. "
+      f"Everything is compiled and warmed up first, then timed in {rounds} interleaved "
+      f"rounds (one default step, one evaluate, {FLAGS.repeats} calls of each "
+      f"decomposition config, {step_chunk} reference env steps, {update_chunk} reference "
+      f"updates and {MATMUL_CALLS} matmuls per round), so machine load hits all figures "
+      f"alike. Parts from two fused configs with collect_steps={DECOMP_COLLECT_STEPS}: per "
+      f"update = (t(m={hi}) - t(m={lo})) / {hi - lo}, per collect step = (t(m={lo}) - per "
+      f"update) / {DECOMP_COLLECT_STEPS}. Reference = the Python loop of "
+      f"`launch/_reference.py` (gymnasium vector env, jitted forward per step, NumPy "
+      f"obs+next_obs replay, jitted single update per call); its train step = {T} x per "
+      f"step + {m} x per update. Its update reproduces the fused one on the same batch and "
+      f"key (match: {check['match']}, max |param diff| {check['max_abs_param_diff']:.1e}). "
       f"Projection = init + compiles + {n_steps} x median step + {num_evals} x median "
       f"evaluate ({projection['note']}).", "",
       table, "",
       "## Targets", "",
       *[f"- {t['description']}: **{t['status']}**" for t in targets.values()],
-      *([f"- the projected run is dominated by **{projection['dominant']}**: updates "
-         f"{projection['updates_s'] / 60:.1f} min vs collection "
-         f"{projection['collection_s'] / 60:.1f} min"] if not targets["run_time"]["met"]
-        else []), "",
+      f"- {dominated}", "",
       "## Machine", "", _machine.markdown(machine), ""])
   _write(f"train_{FLAGS.preset}_{FLAGS.agent}", record, md)
   return record

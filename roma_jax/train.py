@@ -10,6 +10,7 @@ launch/train.py only logs, evaluates, checkpoints and prints progress.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Optional
 
 import chex
@@ -218,23 +219,28 @@ def make_train(config: TrainConfig):
                      positive_cosine=model_aux["positive_cosine"])
     return loss, metrics
 
-  def update(state: TrainState, _):
-    key, k_sample, k_loss = jax.random.split(state.key, 3)
-    batch = rb.replay_sample(state.buffer, k_sample, config.batch_size)
-    grads, metrics = jax.grad(loss_fn, has_aux=True)(state.params, state.target_params, batch,
-                                                     k_loss)
-    updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-    params = optax.apply_updates(state.params, updates)
+  def update(buffer: rb.ReplayBuffer, learner, _):
+    params, target_params, opt_state, key = learner
+    key, k_sample, k_loss = jax.random.split(key, 3)
+    batch = rb.replay_sample(buffer, k_sample, config.batch_size)
+    grads, metrics = jax.grad(loss_fn, has_aux=True)(params, target_params, batch, k_loss)
+    updates, opt_state = optimizer.update(grads, opt_state, params)
+    params = optax.apply_updates(params, updates)
     # Soft target update after every gradient step (C.1, Algorithm 1 line 12).
-    target = optax.incremental_update(params, state.target_params, config.target_smoothing)
+    target_params = optax.incremental_update(params, target_params, config.target_smoothing)
     metrics["grad_norm"] = optax.global_norm(grads)
-    state = state.replace(params=params, target_params=target, opt_state=opt_state, key=key,
-                          updates=state.updates + 1)
-    return state, metrics
+    return (params, target_params, opt_state, key), metrics
 
   def train_step(state: TrainState):
     state, stats = collect(state)
-    state, metrics = jax.lax.scan(update, state, None, length=config.updates_per_collect)
+    # The buffer is read-only during the updates: close over it rather than carry it,
+    # so the loop never copies it.
+    learner = (state.params, state.target_params, state.opt_state, state.key)
+    learner, metrics = jax.lax.scan(functools.partial(update, state.buffer), learner, None,
+                                    length=config.updates_per_collect)
+    params, target_params, opt_state, key = learner
+    state = state.replace(params=params, target_params=target_params, opt_state=opt_state,
+                          key=key, updates=state.updates + config.updates_per_collect)
     metrics = jax.tree.map(jnp.mean, metrics)
     episodes = jnp.maximum(stats["episodes"], 1)
     metrics.update(env_steps=state.env_steps, updates=state.updates,
