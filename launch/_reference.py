@@ -184,8 +184,9 @@ class PythonLoopReference:
   Construction builds the vector env, the NumPy replay and the jitted act / learn
   functions and runs 5 env steps and one update (compiling them; timed as
   `first_step_s` / `first_update_s`). `collect(k)` and `learn(k)` then time k env steps
-  (10 envs each) or k updates (ended with block_until_ready) and return seconds, so a
-  benchmark can interleave them with other timings. Call `close()` at the end.
+  (10 envs each) or k updates (ended with block_until_ready) and return wall seconds
+  (process CPU seconds in `last_cpu_s`), so a benchmark can interleave them with other
+  timings. Call `close()` at the end.
   """
 
   def __init__(self, trainer: train.Trainer, params, target_params, opt_state, make_vec,
@@ -254,20 +255,24 @@ class PythonLoopReference:
     self.env_steps += self.config.num_envs
 
   def collect(self, num_steps: int) -> float:
-    t0 = time.perf_counter()
+    """Wall seconds of `num_steps` env steps (process CPU seconds in `last_cpu_s`)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(num_steps):
       self._env_step()
+    self.last_cpu_s = time.process_time() - c0
     return time.perf_counter() - t0
 
   def learn(self, num_updates: int) -> float:
+    """Wall seconds of `num_updates` updates (process CPU seconds in `last_cpu_s`)."""
     state, key, metrics = self.train_state, self.key, None
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(num_updates):
       *state, metrics, key = self._learn(*state, self.replay.sample(self.rng,
                                                                    self.config.batch_size),
                                          key)
     jax.block_until_ready((state, metrics))
     seconds = time.perf_counter() - t0
+    self.last_cpu_s = time.process_time() - c0
     self.train_state, self.key, self.metrics = tuple(state), key, metrics
     return seconds
 

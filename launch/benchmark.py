@@ -435,15 +435,18 @@ REFERENCE_UPDATES = 60      # Python-loop reference updates timed (split over th
 MATMUL_CALLS = 20           # 1024^3 float32 products per peak timing
 
 
-def _timed_calls(fn, state, calls: int):
-  """Calls the (donating) fn(state) -> (state, metrics) `calls` times; per-call seconds."""
+def _timed_calls(fn, state, calls: int, cpu: list | None = None):
+  """Calls the (donating) fn(state) -> (state, metrics) `calls` times; per-call wall
+  seconds (per-call process CPU seconds are appended to `cpu` if given)."""
   import jax
   times, metrics = [], None
   for _ in range(calls):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     state, metrics = fn(state)
     jax.block_until_ready((state, metrics))
     times.append(time.perf_counter() - t0)
+    if cpu is not None:
+      cpu.append(time.process_time() - c0)
   return state, metrics, times
 
 
@@ -551,19 +554,22 @@ def suite_train() -> dict:
   update_chunk = max(1, REFERENCE_UPDATES // rounds)
   times = dict(fused=[], eval=[], ref_step=[], ref_update=[], matmul=[],
                **{f"m{mm}": [] for mm in DECOMP_UPDATES})
+  cpu = {k: [] for k in times}  # process CPU seconds (all threads), same layout
   metrics = None
   for r in range(rounds):
-    state, metrics, t = _timed_calls(step, state, 1)
+    state, metrics, t = _timed_calls(step, state, 1, cpu["fused"])
     times["fused"] += t
     t0 = time.perf_counter()
     jax.block_until_ready(evaluate(state, jax.random.fold_in(eval_key, r)))
     times["eval"].append(time.perf_counter() - t0)
     for mm in DECOMP_UPDATES:
       fn, st = progs[mm]
-      progs[mm][1], _, t = _timed_calls(fn, st, FLAGS.repeats)
+      progs[mm][1], _, t = _timed_calls(fn, st, FLAGS.repeats, cpu[f"m{mm}"])
       times[f"m{mm}"] += t
     times["ref_step"].append(reference.collect(step_chunk) / step_chunk)
+    cpu["ref_step"].append(reference.last_cpu_s / step_chunk)
     times["ref_update"].append(reference.learn(update_chunk) / update_chunk)
+    cpu["ref_update"].append(reference.last_cpu_s / update_chunk)
     times["matmul"].append(matmul(MATMUL_CALLS) / MATMUL_CALLS)
     print(f"  round {r + 1}/{rounds}: fused step {times['fused'][-1]:.2f}s, evaluate "
           f"{times['eval'][-1]:.2f}s, "
@@ -586,11 +592,17 @@ def suite_train() -> dict:
             for mm in DECOMP_UPDATES}
   lo, hi = DECOMP_UPDATES
   parts = {}
-  for k in ("best", "median"):
-    per_update = (decomp[hi][f"{k}_s"] - decomp[lo][f"{k}_s"]) / (hi - lo)
-    per_collect = (decomp[lo][f"{k}_s"] - per_update) / DECOMP_COLLECT_STEPS
+  med = statistics.median
+  for k in ("best", "median", "cpu"):
+    t_lo, t_hi = ((decomp[lo][f"{k}_s"], decomp[hi][f"{k}_s"]) if k != "cpu"
+                  else (med(cpu[f"m{lo}"]), med(cpu[f"m{hi}"])))
+    per_update = (t_hi - t_lo) / (hi - lo)
+    per_collect = (t_lo - per_update) / DECOMP_COLLECT_STEPS
     parts[k] = dict(per_update_s=per_update, per_collect_step_s=per_collect,
-                    predicted_default_step_s=T * per_collect + m * per_update)
+                    predicted_default_step_s=T * per_collect + m * per_update,
+                    update_fraction=m * per_update / (T * per_collect + m * per_update))
+  fused["cpu_times_s"] = cpu["fused"]
+  fused["cpu_median_s"] = med(cpu["fused"])
 
   # ------------------------------------------------- 3. FLOPs, peak, utilisation
   peak = dict(n=1024, calls=MATMUL_CALLS, times_s=times["matmul"],
@@ -615,12 +627,18 @@ def suite_train() -> dict:
                 final_dqn_loss=float(reference.metrics["dqn_loss"]))
   if reference.note:
     refres["note"] = reference.note
-  for k in ("best", "median"):
-    s_step, s_upd = refres["step"][f"{k}_s"], refres["update"][f"{k}_s"]
+  refres["step"]["cpu_median_s"] = med(cpu["ref_step"])
+  refres["update"]["cpu_median_s"] = med(cpu["ref_update"])
+  for k in ("best", "median", "cpu"):
+    key_ = "cpu_median_s" if k == "cpu" else f"{k}_s"
+    s_step, s_upd = refres["step"][key_], refres["update"][key_]
     refres[f"{k}_train_step_s"] = T * s_step + m * s_upd
-    refres[f"{k}_speedup"] = refres[f"{k}_train_step_s"] / fused[f"{k}_s"]
+    refres[f"{k}_speedup"] = refres[f"{k}_train_step_s"] / fused[key_]
     refres[f"{k}_collect_speedup"] = s_step / parts[k]["per_collect_step_s"]
     refres[f"{k}_update_speedup"] = s_upd / parts[k]["per_update_s"]
+  # Upper bound of the speedup if the fused collection cost nothing (Amdahl):
+  refres["max_speedup_free_collection"] = (refres["median_train_step_s"]
+                                           / (m * parts["median"]["per_update_s"]))
 
   # ------------------------------------------------- 2. projection
   num_evals = 1 + base.total_steps // base.eval_every  # launch/train.py: at 0 and every
@@ -629,14 +647,19 @@ def suite_train() -> dict:
       train_steps=n_steps, evaluations=num_evals, init_s=init_s,
       compile_s=step_compile_s + eval_compile_s,
       train_s=n_steps * fused["median_s"], eval_s=num_evals * evaluation["median_s"],
-      collection_s=n_steps * T * parts["median"]["per_collect_step_s"],
-      updates_s=n_steps * m * parts["median"]["per_update_s"])
+      update_fraction=parts["median"]["update_fraction"])
+  # The measured step split by the decomposition's shares (robust to load differences
+  # between the long default step and the short decomposition calls).
+  projection["updates_s"] = projection["train_s"] * projection["update_fraction"]
+  projection["collection_s"] = projection["train_s"] - projection["updates_s"]
   projection["total_s"] = (projection["init_s"] + projection["compile_s"]
                            + projection["train_s"] + projection["eval_s"])
   projection["total_min"] = projection["total_s"] / 60
+  projection["total_min_best"] = (init_s + projection["compile_s"] + n_steps * fused["best_s"]
+                                  + num_evals * evaluation["best_s"]) / 60
   projection["dominant"] = ("updates" if projection["updates_s"] >= projection["collection_s"]
                             else "collection")
-  projection["note"] = ("median step and eval times; excludes checkpoint saves (every "
+  projection["note"] = ("target on median step and eval times; excludes checkpoint saves (every "
                         "100K steps) and Python logging; jit(train_step) without the "
                         "1-seed vmap launch/train.py adds")
 
@@ -689,6 +712,12 @@ def suite_train() -> dict:
       ("speedup fused / reference: train step", *bm(refres, ratio, "{}_speedup")),
       ("speedup: collection per step", *bm(refres, ratio, "{}_collect_speedup")),
       ("speedup: per update", *bm(refres, ratio, "{}_update_speedup")),
+      ("by process CPU time (median): fused step / reference step / speedup",
+       f"{fused['cpu_median_s']:.3f} s / {refres['cpu_train_step_s']:.3f} s",
+       ratio(refres["cpu_speedup"])),
+      ("by CPU time: per update fused / reference; per collect step",
+       f"{ms(parts['cpu']['per_update_s'])} / {ms(refres['update']['cpu_median_s'])}",
+       f"{ms(parts['cpu']['per_collect_step_s'])} / {ms(refres['step']['cpu_median_s'])}"),
       ("FLOPs per update (XLA cost analysis)", f"{flops_update / 1e9:.3f} GFLOP",
        f"fused-derived {(flops_fused_estimate or float('nan')) / 1e9:.3f} GFLOP"),
       ("matmul peak (f32 1024^3)", f"{peak['best_gflops']:.1f} GFLOP/s",
@@ -699,18 +728,23 @@ def suite_train() -> dict:
       ("replay bytes/transition: fused / NumPy reference",
        f"{bpt:,.0f} / {replay['reference_numpy_bytes_per_transition']:,.0f}",
        f"raw obs {raw:,} B -> {replay['ratio']:.2f}x"),
-      (f"projected {base.total_steps:,}-sample run", f"{projection['total_min']:.1f} min",
-       f"of which collection {projection['collection_s'] / 60:.1f} min, updates "
-       f"{projection['updates_s'] / 60:.1f} min, evals {projection['eval_s']:.0f} s, "
-       f"compile+init {projection['compile_s'] + init_s:.0f} s"),
+      (f"projected {base.total_steps:,}-sample run", f"{projection['total_min_best']:.1f} min",
+       f"{projection['total_min']:.1f} min"),
+      ("projected run (median) split", f"updates {projection['updates_s'] / 60:.1f} min, "
+       f"collection {projection['collection_s'] / 60:.1f} min",
+       f"evals {projection['eval_s']:.0f} s, compile+init "
+       f"{projection['compile_s'] + init_s:.0f} s"),
   ]
   table = _train_table(rows)
   suite_s = time.perf_counter() - t_suite
   dominated = (f"the projected run is dominated by {projection['dominant']}: updates "
-               f"{projection['updates_s'] / 60:.1f} min ({n_steps} x {m} x "
-               f"{parts['median']['per_update_s'] * 1e3:.1f} ms), collection "
-               f"{projection['collection_s'] / 60:.1f} min ({n_steps} x {T} x "
-               f"{parts['median']['per_collect_step_s'] * 1e3:.2f} ms)")
+               f"{projection['updates_s'] / 60:.1f} min, collection "
+               f"{projection['collection_s'] / 60:.1f} min (the measured step split "
+               f"{projection['update_fraction']:.0%} / {1 - projection['update_fraction']:.0%}"
+               f" as the parts: {m} x {parts['median']['per_update_s'] * 1e3:.1f} ms of "
+               f"updates vs {T} x {parts['median']['per_collect_step_s'] * 1e3:.2f} ms of "
+               f"collection per step); even with free collection the reference could be "
+               f"beaten by at most {refres['max_speedup_free_collection']:.2f}x")
   print("\n" + table + "\n")
   for t in targets.values():
     print(f"Target {t['description']}: {t['status']}")

@@ -30,6 +30,8 @@ flags.DEFINE_string("logdir", "runs/default", "Where metrics, config and checkpo
 flags.DEFINE_bool("resume", False, "Continue the run in --logdir from its checkpoint.")
 flags.DEFINE_integer("checkpoint_every", 100_000, "Environment steps between checkpoints.")
 flags.DEFINE_bool("randomize_layout", False, "Random object placements every episode.")
+flags.DEFINE_bool("distributed", False, "Call jax.distributed.initialize() first (multi-host: "
+                  "process k trains seeds seed + k*num_seeds ... into <logdir>/process_<k>).")
 # Hyperparameter overrides (Table 3 defaults live in roma_jax.train.TrainConfig).
 flags.DEFINE_float("learning_rate", None, "AdamW learning rate.")
 flags.DEFINE_integer("updates_per_collect", None, "Gradient steps per collection phase (m).")
@@ -121,11 +123,17 @@ def main(argv):
   import numpy as np
   from roma_jax import checkpoint, train
 
-  os.makedirs(FLAGS.logdir, exist_ok=True)
-  seeds = list(range(FLAGS.seed, FLAGS.seed + FLAGS.num_seeds))
+  logdir, first_seed = FLAGS.logdir, FLAGS.seed
+  if FLAGS.distributed:
+    # Coordinator address, process count and id come from the environment / cluster.
+    jax.distributed.initialize()
+    logdir = os.path.join(logdir, f"process_{jax.process_index()}")
+    first_seed += jax.process_index() * FLAGS.num_seeds
+  os.makedirs(logdir, exist_ok=True)
+  seeds = list(range(first_seed, first_seed + FLAGS.num_seeds))
   run_info = dict(config=dataclasses.asdict(config), seeds=seeds)
-  ckpt_path = os.path.join(FLAGS.logdir, "checkpoint.msgpack")
-  config_path = os.path.join(FLAGS.logdir, "config.json")
+  ckpt_path = os.path.join(logdir, "checkpoint.msgpack")
+  config_path = os.path.join(logdir, "config.json")
   if FLAGS.resume:
     if not os.path.exists(ckpt_path):
       raise app.UsageError(f"--resume: no checkpoint at {ckpt_path}")
@@ -135,13 +143,13 @@ def main(argv):
     comparable = lambda info: {**info, "config": {k: v for k, v in info["config"].items()
                                                   if k != "total_steps"}}
     if comparable(saved) != comparable(json.loads(json.dumps(run_info))):
-      raise app.UsageError(f"--resume: the flags differ from the run in {FLAGS.logdir} "
+      raise app.UsageError(f"--resume: the flags differ from the run in {logdir} "
                            f"(saved {config_path}); rerun with the same flags")
     with open(config_path, "w") as f:
       json.dump(run_info, f, indent=2)
   else:
     if os.path.exists(ckpt_path):
-      raise app.UsageError(f"{FLAGS.logdir} already holds a run; pass --resume to continue it "
+      raise app.UsageError(f"{logdir} already holds a run; pass --resume to continue it "
                            "or choose another --logdir")
     with open(config_path, "w") as f:
       json.dump(run_info, f, indent=2)
@@ -158,13 +166,13 @@ def main(argv):
   eval_keys = lambda steps: jax.vmap(lambda k: jax.random.fold_in(k, steps))(keys)
 
   start_steps = int(np.asarray(state.env_steps)[0])
-  log = MetricsLog(os.path.join(FLAGS.logdir, "metrics.csv"),
+  log = MetricsLog(os.path.join(logdir, "metrics.csv"),
                    start_steps if FLAGS.resume else None)
-  tb = _tensorboard(FLAGS.logdir)
+  tb = _tensorboard(logdir)
   print(f"training {config.agent} on {config.task}: {len(seeds)} seed(s), "
         f"{config.total_steps:,} samples each, {config.num_train_steps} train steps of "
         f"{config.samples_per_step:,} samples and {config.updates_per_collect} updates; "
-        f"logdir {FLAGS.logdir}", flush=True)
+        f"logdir {logdir}", flush=True)
   t0 = time.time()
   last_metrics = None
 
@@ -211,7 +219,7 @@ def main(argv):
   final = ", ".join(f"seed {r['seed']}: {r['success_rate']:.1%}" for r in rows) or "n/a"
   print(f"done: {config.agent} on {config.task}, {steps:,} samples/seed in "
         f"{(time.time() - t0) / 60:.1f} min; final success rate {final}; metrics in "
-        f"{os.path.join(FLAGS.logdir, 'metrics.csv')}")
+        f"{os.path.join(logdir, 'metrics.csv')}")
   if tb is not None:
     tb.close()
 

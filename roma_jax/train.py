@@ -296,9 +296,11 @@ class Trainer:
 
 
 def shard_over_seeds(tree, num_seeds: int):
-  """Places a seed-vmapped pytree with its leading (seed) axis split over the local
-  devices (jax.sharding); jit then runs each device's seeds there. No-op on one device."""
-  devices = jax.devices()
+  """Places a seed-vmapped pytree with its leading (seed) axis split over this process's
+  devices (jax.sharding); jit then runs each device's seeds there. No-op on one device.
+  Seeds are independent, so on several hosts each process shards its own seeds over its
+  local devices and no cross-host communication is needed."""
+  devices = jax.local_devices()
   if len(devices) == 1:
     return tree
   if num_seeds % len(devices):
