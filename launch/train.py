@@ -191,7 +191,8 @@ def main(argv):
                        updates=int(m.get("updates", 0)), wall_s=round(time.time() - t0, 2)))
       if tb is not None:
         for k in ("success_rate", "return", "loss", "model_loss"):
-          tb.add_scalar(f"seed_{seed}/{k}", rows[-1][k], steps)
+          if np.isfinite(rows[-1][k]):  # losses are NaN before the first update
+            tb.add_scalar(f"seed_{seed}/{k}", rows[-1][k], steps)
     log.append(rows)
     return rows
 
