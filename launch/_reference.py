@@ -23,12 +23,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from roma_jax import replay as rb
 from roma_jax import train
-from roma_jax.agent import objectives
-from roma_jax.env import objects as O
 from roma_jax.env.types import Observation
 
 OBSERVATION_FIELDS = tuple(f.name for f in dataclasses.fields(Observation))
@@ -37,55 +34,15 @@ OBSERVATION_FIELDS = tuple(f.name for f in dataclasses.fields(Observation))
 # --------------------------------------------------------------------- the update
 def make_optimizer(config: train.TrainConfig):
   """The optimizer chain of roma_jax.train.make_train."""
-  return optax.chain(
-      optax.clip_by_global_norm(config.max_grad_norm),
-      optax.adamw(config.learning_rate, b1=config.adam_b1, b2=config.adam_b2,
-                  weight_decay=config.weight_decay))
+  return train.make_optimizer(config)
 
 
 def make_update(trainer: train.Trainer):
   """update(params, target_params, opt_state, batch: rb.Transition, key)
-  -> (params, target_params, opt_state, metrics): ONE gradient step, the math of
-  roma_jax.train's `update` (the replay sample is an input instead of drawn inside)."""
-  config, network = trainer.config, trainer.network
-  optimizer = make_optimizer(config)
-
-  def loss_fn(params, target_params, batch: rb.Transition, key):
-    out = network.apply(params, batch.obs)
-    out_next = network.apply(params, batch.next_obs)
-    out_target = network.apply(target_params, batch.next_obs)
-    dqn_loss, _ = objectives.double_dqn_loss(
-        out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
-        config.gamma, weights=batch.weight)
-    q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
-    metrics = dict(dqn_loss=dqn_loss, q_mean=jnp.sum(q_taken * batch.weight)
-                   / jnp.maximum(jnp.sum(batch.weight), 1.0))
-    loss = dqn_loss
-    if config.agent == "roma":
-      is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
-      slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
-      interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
-      forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
-                               method=type(network).object_model)
-      model_loss, model_aux = objectives.contrastive_object_loss(
-          forecast, out.z_obj, out_next.z_obj, out.mask,
-          out_next.mask & (batch.weight > 0)[:, None],
-          is_interaction, key,
-          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives)
-      loss = loss + config.model_beta * model_loss
-      metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
-                     positive_cosine=model_aux["positive_cosine"])
-    return loss, metrics
-
-  def update(params, target_params, opt_state, batch: rb.Transition, key):
-    grads, metrics = jax.grad(loss_fn, has_aux=True)(params, target_params, batch, key)
-    updates, opt_state = optimizer.update(grads, opt_state, params)
-    params = optax.apply_updates(params, updates)
-    target = optax.incremental_update(params, target_params, config.target_smoothing)
-    metrics["grad_norm"] = optax.global_norm(grads)
-    return params, target, opt_state, metrics
-
-  return update
+  -> (params, target_params, opt_state, metrics): ONE gradient step, the very function
+  roma_jax.train's update scan calls (the replay sample is an input instead of drawn
+  inside)."""
+  return trainer.gradient_step
 
 
 def _max_abs(a, b) -> float:

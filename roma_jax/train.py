@@ -130,6 +130,59 @@ def epsilon_greedy(key, q, patch_mask, epsilon):
   return jnp.where(explore, random_action, greedy).astype(jnp.int32)
 
 
+def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
+  """AdamW with global-norm clipping (Table 3, C.1)."""
+  return optax.chain(
+      optax.clip_by_global_norm(config.max_grad_norm),
+      optax.adamw(config.learning_rate, b1=config.adam_b1, b2=config.adam_b2,
+                  weight_decay=config.weight_decay))
+
+
+def make_gradient_step(config: TrainConfig, network, optimizer):
+  """gradient_step(params, target_params, opt_state, batch, key) -> (params,
+  target_params, opt_state, metrics): one update of L = L_DQN + beta L_model (eq. 9)
+  and the soft target update (Algorithm 1, lines 5-12)."""
+
+  def loss_fn(params, target_params, batch: rb.Transition, key):
+    out = network.apply(params, batch.obs)
+    out_next = network.apply(params, batch.next_obs)          # Double-Q argmax and z_{t+1}
+    out_target = network.apply(target_params, batch.next_obs)
+    dqn_loss, _ = objectives.double_dqn_loss(
+        out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
+        config.gamma, weights=batch.weight)
+    q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
+    metrics = dict(dqn_loss=dqn_loss, q_mean=jnp.sum(q_taken * batch.weight)
+                   / jnp.maximum(jnp.sum(batch.weight), 1.0))
+    loss = dqn_loss
+    if config.agent == "roma":
+      # Algorithm 1, lines 6-8: the object model only on object-interaction transitions.
+      is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
+      slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
+      interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
+      forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
+                               method=type(network).object_model)
+      model_loss, model_aux = objectives.contrastive_object_loss(
+          forecast, out.z_obj, out_next.z_obj, out.mask,
+          out_next.mask & (batch.weight > 0)[:, None],  # filler samples give no negatives
+          is_interaction, key,
+          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives)
+      loss = loss + config.model_beta * model_loss              # eq. 9
+      metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
+                     positive_cosine=model_aux["positive_cosine"])
+    return loss, metrics
+
+  def gradient_step(params, target_params, opt_state, batch: rb.Transition, key):
+    grads, metrics = jax.grad(loss_fn, has_aux=True)(params, target_params, batch, key)
+    updates, opt_state = optimizer.update(grads, opt_state, params)
+    params = optax.apply_updates(params, updates)
+    # Soft target update after every gradient step (C.1, Algorithm 1 line 12).
+    target_params = optax.incremental_update(params, target_params, config.target_smoothing)
+    metrics["grad_norm"] = optax.global_norm(grads)
+    return params, target_params, opt_state, metrics
+
+  return gradient_step
+
+
 def make_train(config: TrainConfig):
   config = config.validate()
   env, env_params = grid.make(config.task, preset=config.preset,
@@ -137,10 +190,7 @@ def make_train(config: TrainConfig):
                               max_steps=config.max_episode_steps)
   wrapper = NextStepAutoReset(env)
   network = networks.make_network(config.agent, config.preset)
-  optimizer = optax.chain(
-      optax.clip_by_global_norm(config.max_grad_norm),
-      optax.adamw(config.learning_rate, b1=config.adam_b1, b2=config.adam_b2,
-                  weight_decay=config.weight_decay))
+  optimizer = make_optimizer(config)
   n = config.num_envs
   fields = replay_fields(config.agent)
   v_reset = jax.vmap(wrapper.reset, in_axes=(0, None))
@@ -191,44 +241,14 @@ def make_train(config: TrainConfig):
     return state, stats
 
   # ------------------------------------------------------------------ learning
-  def loss_fn(params, target_params, batch: rb.Transition, key):
-    out = network.apply(params, batch.obs)
-    out_next = network.apply(params, batch.next_obs)          # Double-Q argmax and z_{t+1}
-    out_target = network.apply(target_params, batch.next_obs)
-    dqn_loss, _ = objectives.double_dqn_loss(
-        out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
-        config.gamma, weights=batch.weight)
-    q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
-    metrics = dict(dqn_loss=dqn_loss, q_mean=jnp.sum(q_taken * batch.weight)
-                   / jnp.maximum(jnp.sum(batch.weight), 1.0))
-    loss = dqn_loss
-    if config.agent == "roma":
-      # Algorithm 1, lines 6-8: the object model only on object-interaction transitions.
-      is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
-      slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
-      interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
-      forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
-                               method=type(network).object_model)
-      model_loss, model_aux = objectives.contrastive_object_loss(
-          forecast, out.z_obj, out_next.z_obj, out.mask,
-          out_next.mask & (batch.weight > 0)[:, None],  # filler samples give no negatives
-          is_interaction, key,
-          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives)
-      loss = loss + config.model_beta * model_loss              # eq. 9
-      metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
-                     positive_cosine=model_aux["positive_cosine"])
-    return loss, metrics
+  gradient_step = make_gradient_step(config, network, optimizer)
 
   def update(buffer: rb.ReplayBuffer, learner, _):
     params, target_params, opt_state, key = learner
     key, k_sample, k_loss = jax.random.split(key, 3)
     batch = rb.replay_sample(buffer, k_sample, config.batch_size)
-    grads, metrics = jax.grad(loss_fn, has_aux=True)(params, target_params, batch, k_loss)
-    updates, opt_state = optimizer.update(grads, opt_state, params)
-    params = optax.apply_updates(params, updates)
-    # Soft target update after every gradient step (C.1, Algorithm 1 line 12).
-    target_params = optax.incremental_update(params, target_params, config.target_smoothing)
-    metrics["grad_norm"] = optax.global_norm(grads)
+    params, target_params, opt_state, metrics = gradient_step(params, target_params, opt_state,
+                                                              batch, k_loss)
     return (params, target_params, opt_state, key), metrics
 
   def train_step(state: TrainState):
@@ -280,7 +300,8 @@ def make_train(config: TrainConfig):
                 episode_return=return_sum / finished, episodes=episodes)
 
   return Trainer(init=init, train_step=train_step, evaluate=evaluate, config=config, env=env,
-                 env_params=env_params, network=network)
+                 env_params=env_params, network=network, optimizer=optimizer,
+                 gradient_step=gradient_step)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,6 +314,8 @@ class Trainer:
   env: Any
   env_params: Any
   network: Any
+  optimizer: Any
+  gradient_step: Any   # one update on a given batch (used by the Python-loop reference)
 
 
 def shard_over_seeds(tree, num_seeds: int):
