@@ -24,6 +24,7 @@ from roma_jax import replay as rb
 from roma_jax.agent import networks, objectives
 from roma_jax.env import objects as O
 from roma_jax.env.next_step import NextStepAutoReset
+from roma_jax.env.types import checked_replace
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,11 +68,7 @@ class TrainConfig:
     return -(-self.total_steps // self.samples_per_step)
 
   def replace(self, **kw) -> "TrainConfig":
-    unknown = set(kw) - {f.name for f in dataclasses.fields(self)}
-    if unknown:
-      raise ValueError(f"Unknown TrainConfig field(s) {sorted(unknown)}; valid fields: "
-                       f"{sorted(f.name for f in dataclasses.fields(self))}")
-    return dataclasses.replace(self, **kw)
+    return checked_replace(self, **kw)
 
   def validate(self) -> "TrainConfig":
     grid.get_task(self.task)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from roma_jax.env.types import Observation
+from roma_jax.env.types import Observation, checked_replace
 
 AGENTS = ("roma", "rodqn", "gt")
 NUM_NAV = 8
@@ -87,11 +87,7 @@ class NetworkConfig:
     return self.ego_width + self.loc_width
 
   def replace(self, **kw) -> "NetworkConfig":
-    unknown = set(kw) - {f.name for f in dataclasses.fields(self)}
-    if unknown:
-      raise ValueError(f"Unknown NetworkConfig field(s) {sorted(unknown)}; valid fields: "
-                       f"{sorted(f.name for f in dataclasses.fields(self))}")
-    return dataclasses.replace(self, **kw)
+    return checked_replace(self, **kw)
 
 
 NETWORK_PRESETS = {

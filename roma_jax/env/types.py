@@ -20,6 +20,15 @@ NUM_GT_FEATURES = 14  # paper App. C.2
 PITCHES = (-60, -30, 0, 30, 60)  # camera pitch in degrees; positive looks up
 
 
+def checked_replace(config, **changes):
+  """dataclasses.replace that names unknown fields and lists the valid ones."""
+  names = sorted(f.name for f in dataclasses.fields(config))
+  unknown = sorted(set(changes) - set(names))
+  if unknown:
+    raise ValueError(f"Unknown {type(config).__name__} field(s) {unknown}; valid fields: {names}")
+  return dataclasses.replace(config, **changes)
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
   """Static configuration: changing any field recompiles (it fixes shapes)."""
@@ -43,11 +52,7 @@ class EnvConfig:
     return 8 + 8 * self.max_visible
 
   def replace(self, **kw) -> "EnvConfig":
-    unknown = set(kw) - {f.name for f in dataclasses.fields(self)}
-    if unknown:
-      raise ValueError(f"Unknown EnvConfig field(s) {sorted(unknown)}; valid fields: "
-                       f"{sorted(f.name for f in dataclasses.fields(self))}")
-    return dataclasses.replace(self, **kw)
+    return checked_replace(self, **kw)
 
 
 PRESETS = {
