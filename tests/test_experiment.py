@@ -1,0 +1,169 @@
+"""launch.experiment: a tiny sweep, skip on rerun, config conflicts, resume, bad flags.
+
+The sweep runs as a subprocess (python -m launch.experiment): its flags (--tasks,
+--results_dir, --seed, ...) share absl's global registry with launch.aggregate and
+launch.train, which other tests import, so it is not imported here.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from launch.runner import CSV_COLUMNS
+from roma_jax import train
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# tests/test_train.py's tiny launcher config, gt (the quickest agent to compile).
+TINY = train.TrainConfig(task="make_coffee_nt", agent="gt", num_envs=2, collect_steps=16,
+                         updates_per_collect=4, batch_size=8, replay_capacity=256,
+                         eval_every=32, eval_frames=32, total_steps=64)
+_SET = [f"--set={k}={getattr(TINY, k)}" for k in (
+    "num_envs", "collect_steps", "updates_per_collect", "batch_size", "replay_capacity",
+    "eval_every", "eval_frames")]
+
+
+def _experiment(root, *args, total_steps=64, sets=_SET, timeout=300):
+  cmd = [sys.executable, "-m", "launch.experiment", "--tasks=make_coffee_nt", "--agents=gt",
+         "--num_seeds=2", f"--total_steps={total_steps}", "--checkpoint_every=32",
+         f"--results_dir={root}/results", f"--runs_dir={root}/runs", *sets, *args]
+  return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=_ROOT)
+
+
+def _snapshot(root):
+  """{path: (mtime_ns, bytes)} of every file under root."""
+  out = {}
+  for folder, _, files in os.walk(root):
+    for name in files:
+      path = os.path.join(folder, name)
+      out[path] = (os.stat(path).st_mtime_ns, open(path, "rb").read())
+  return out
+
+
+def _rows(path):
+  with open(path, newline="") as f:
+    return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+  """One finished sweep, compiled once; tests that change it work on a copy."""
+  root = tmp_path_factory.mktemp("experiment")
+  out = _experiment(root)
+  assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-3000:]
+  return root, out.stdout
+
+
+def _results(root, seed):
+  base = os.path.join(root, "results", "make_coffee_nt", "gt", f"seed_{seed}")
+  return base + ".csv", base + ".json"
+
+
+def test_sweep_writes_per_seed_results(sweep):
+  root, stdout = sweep
+  assert "=== run 1/1: make_coffee_nt / gt, seeds 0-1 (run)" in stdout
+  run_dir = os.path.join(root, "runs", "make_coffee_nt", "gt", "seeds_0-1")
+  raw = _rows(os.path.join(run_dir, "metrics.csv"))
+  for seed in (0, 1):
+    csv_path, json_path = _results(root, seed)
+    rows = _rows(csv_path)
+    assert tuple(rows[0]) == CSV_COLUMNS
+    assert [int(r["env_steps"]) for r in rows] == [0, 32, 64]
+    assert {r["seed"] for r in rows} == {str(seed)}
+    assert rows == [r for r in raw if r["seed"] == str(seed)]  # the run's own numbers
+    info = json.load(open(json_path))
+    assert info["config"] == json.loads(json.dumps(dataclasses.asdict(TINY)))
+    assert info["seed"] == seed and info["seeds_trained_together"] == [0, 1]
+    assert info["final"]["env_steps"] == 64 and info["wall_time_s"] > 0
+    assert f"--seed={seed} --num_seeds=1" in info["command"]
+    assert "--set=eval_frames=32" in info["command"] and "--agents=gt" in info["command"]
+    assert {"processor", "platform", "cpu_count", "jax", "devices"} <= set(info["machine"])
+  assert not [p for p in os.listdir(os.path.dirname(csv_path)) if p.endswith(".tmp")]
+
+
+def test_rerun_skips_everything(sweep):
+  root, _ = sweep
+  before = _snapshot(root)
+  out = _experiment(root)
+  assert out.returncode == 0, out.stderr[-3000:]
+  assert "0 run(s) to do, 1 skipped" in out.stdout and "skipped" in out.stdout
+  assert "training gt" not in out.stdout
+  assert _snapshot(root) == before  # nothing rewritten, not even touched
+
+
+def test_other_config_stops_and_leaves_files(sweep):
+  root, _ = sweep
+  before = _snapshot(root)
+  out = _experiment(root, "--set=gamma=0.9")
+  assert out.returncode != 0
+  assert "seed_0.json holds a run with a different config" in out.stderr
+  assert "gamma: saved 0.99, requested 0.9" in out.stderr and "nothing was run" in out.stderr
+  # A shorter run than the one on disk is refused too (it would not be a prefix).
+  out = _experiment(root, total_steps=32)
+  assert out.returncode != 0 and "total_steps: saved 64, requested 32" in out.stderr
+  assert _snapshot(root) == before
+
+
+def test_interrupted_split_resumes_only_missing_seed(sweep, tmp_path):
+  """A sweep stopped after writing seed 0's files but before seed 1's json."""
+  root = tmp_path / "copy"
+  shutil.copytree(sweep[0], root)
+  csv1, json1 = _results(root, 1)
+  expected = _rows(csv1)
+  os.remove(json1)
+  seed0 = {p: v for p, v in _snapshot(root).items() if "seed_0" in p}
+  dry = _experiment(root, "--dry_run")
+  assert dry.returncode == 0 and "resume" in dry.stdout and "seed 0 finished" in dry.stdout
+  assert not os.path.exists(json1)  # a dry run changes nothing
+  out = _experiment(root)
+  assert out.returncode == 0, out.stderr[-3000:]
+  assert "resumed from" in out.stdout
+  assert _rows(csv1) == expected and json.load(open(json1))["resumed"] is True
+  assert {p: v for p, v in _snapshot(root).items() if "seed_0" in p} == seed0
+
+
+def test_unfinished_run_resumes_from_checkpoint(sweep, tmp_path):
+  """More --total_steps: the finished 64-step run continues from its checkpoint."""
+  root = tmp_path / "copy"
+  shutil.copytree(sweep[0], root)
+  before = _rows(_results(root, 0)[0])
+  out = _experiment(root, total_steps=96)
+  assert out.returncode == 0, out.stderr[-3000:]
+  assert "resumed from" in out.stdout and "at 64 env steps" in out.stdout
+  for seed in (0, 1):
+    csv_path, json_path = _results(root, seed)
+    rows = _rows(csv_path)
+    assert [int(r["env_steps"]) for r in rows] == [0, 32, 64, 96]
+    assert json.load(open(json_path))["config"]["total_steps"] == 96
+  drop_wall = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+  assert drop_wall(_rows(_results(root, 0)[0])[:3]) == drop_wall(before)
+
+
+@pytest.mark.parametrize("args, messages", [
+    (["--tasks=make_coffee_nt,boil_water"], ["--tasks", "boil_water", "toast_bread"]),
+    (["--agents=gt,dqn"], ["--agents", "dqn", "roma, rodqn, gt"]),
+    (["--set=learning_rat=1e-4"], ["learning_rat", "valid", "learning_rate"]),
+    (["--set=total_steps=5"], ["--total_steps"]),
+    (["--set=model_negatives=two"], ["model_negatives=two", "integer"]),
+    (["--set=num_envs=4"], ["num_envs", "given twice"]),
+    (["--num_seeds=0"], ["--num_seeds"]),
+])
+def test_bad_flags_exit_nonzero_before_running(args, messages, tmp_path):
+  out = _experiment(tmp_path, *args, timeout=120)
+  assert out.returncode != 0
+  for message in messages:
+    assert message in out.stdout + out.stderr
+  assert not os.path.exists(tmp_path / "runs") and not os.path.exists(tmp_path / "results")
+
+
+def test_invalid_config_exits_nonzero(tmp_path):
+  # TrainConfig.validate() runs for every (task, agent) before anything starts.
+  out = _experiment(tmp_path, sets=["--set=eval_every=33"], timeout=120)
+  assert out.returncode != 0 and "make_coffee_nt/gt: eval_every=33" in out.stderr
+  assert not os.path.exists(tmp_path / "runs") and not os.path.exists(tmp_path / "results")
