@@ -1,0 +1,243 @@
+"""Tables and learning curves from the per-seed results of launch/experiment.py.
+
+    python -m launch.aggregate                                   # every task in results/
+    python -m launch.aggregate --results_dir=results/lr_sweep --tasks=fill_cup
+
+Reads <results_dir>/<task>/<agent>/seed_<k>.csv and writes
+  <results_dir>/<task>/summary.md   agent, seeds, final success mean +- SE, final IQM [95%
+                                    bootstrap CI], AUC, % of the reference agent's AUC,
+                                    steps to --threshold (mean curve), seeds reaching it;
+  <results_dir>/<task>/curves.png   mean +- SE and IQM [95% CI] curves (needs matplotlib:
+                                    pip install -e ".[plots]"; without it only the tables);
+  <results_dir>/summary.md          one row per task x agent.
+The statistics are roma_jax.analysis.curves.
+"""
+from __future__ import annotations
+
+import dataclasses
+import glob
+import os
+import sys
+
+import numpy as np
+from absl import app, flags
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("results_dir", "results", "Where launch.experiment wrote its results.")
+flags.DEFINE_list("tasks", [], "Comma-separated tasks (default: every task folder with runs).")
+flags.DEFINE_string("reference_agent", "gt", "The agent whose AUC is 100% (ground truth).")
+flags.DEFINE_float("threshold", 0.9, "Success rate for 'steps to threshold'.")
+
+_ORDER = ("gt", "roma", "rodqn")  # table order after the reference; others alphabetically
+_RESAMPLES, _CONFIDENCE, _BOOT_SEED = 2000, 0.95, 0
+
+
+@dataclasses.dataclass
+class AgentStats:
+  agent: str
+  env_steps: np.ndarray
+  success: np.ndarray          # [S, E]
+  mean: np.ndarray
+  se: np.ndarray
+  iqm: np.ndarray
+  ci: tuple                    # (lower [E], upper [E])
+  auc: float                   # trapezoid over its own points
+  pct_ref: float | None        # None: no reference runs
+  pct_note: str                # why pct_ref is missing / NaN
+  common: np.ndarray | None    # points shared with the reference
+  steps_to: int | None
+  seeds_reaching: int
+
+
+def _agents_in(task_dir: str) -> list[str]:
+  found = sorted(os.path.basename(os.path.dirname(p))
+                 for p in glob.glob(os.path.join(task_dir, "*", "seed_*.csv")))
+  return list(dict.fromkeys(found))
+
+
+def discover_tasks(results_dir: str) -> list[str]:
+  """Task folders that hold at least one <agent>/seed_<k>.csv."""
+  return sorted({os.path.basename(os.path.dirname(os.path.dirname(p)))
+                 for p in glob.glob(os.path.join(results_dir, "*", "*", "seed_*.csv"))})
+
+
+def _ordered(agents: list[str], reference: str) -> list[str]:
+  rank = {a: i for i, a in enumerate((reference,) + tuple(a for a in _ORDER if a != reference))}
+  return sorted(agents, key=lambda a: (rank.get(a, len(rank)), a))
+
+
+def task_stats(results_dir: str, task: str, reference: str, threshold: float):
+  from roma_jax.analysis import curves as C
+  agents = _ordered(_agents_in(os.path.join(results_dir, task)), reference)
+  loaded = {a: C.load_runs(results_dir, task, a) for a in agents}
+  ref = loaded.get(reference)
+  out = []
+  for agent in agents:
+    steps, success, _ = loaded[agent]
+    mean, se = C.mean_and_standard_error(success)
+    pct, note, common = None, f"no {reference} runs", None
+    if ref is not None:
+      # Same x range for both: only the evaluation points they share.
+      common = C.common_points(steps, ref[0])
+      if len(common) < 2:
+        pct, note = float("nan"), f"fewer than 2 evaluation points shared with {reference}"
+      else:
+        ref_auc = C.auc(common, C.restrict(ref[0], ref[1].mean(0), common))
+        pct = C.percent_of_reference_auc(C.auc(common, C.restrict(steps, mean, common)),
+                                         ref_auc)
+        note = f"{reference} AUC is 0: it never succeeded" if ref_auc == 0 else ""
+    out.append(AgentStats(
+        agent=agent, env_steps=steps, success=success, mean=mean, se=se,
+        iqm=C.interquartile_mean(success, axis=0),
+        ci=C.iqm_bootstrap_ci(success, _RESAMPLES, _CONFIDENCE, _BOOT_SEED),
+        auc=float(C.auc(steps, mean)), pct_ref=pct, pct_note=note, common=common,
+        steps_to=C.steps_to_threshold(steps, mean, threshold),
+        seeds_reaching=int(np.sum(np.any(success >= threshold, axis=1)))))
+  return out
+
+
+# ------------------------------------------------------------------ markdown
+def _pct(x: float) -> str:
+  return f"{100 * x:.1f}%"
+
+
+def _row(s: AgentStats) -> list[str]:
+  span = s.env_steps[-1] - s.env_steps[0]
+  pct = (f"n/a ({s.pct_note})" if s.pct_ref is None or np.isnan(s.pct_ref)
+         else f"{s.pct_ref:.1f}%")
+  return [s.agent, str(s.success.shape[0]),
+          f"{_pct(s.mean[-1])} ± {100 * s.se[-1]:.1f}",
+          f"{_pct(s.iqm[-1])} [{100 * s.ci[0][-1]:.1f}, {100 * s.ci[1][-1]:.1f}]",
+          f"{s.auc / span:.3f}" if span > 0 else "n/a", pct,
+          f"{s.steps_to:,}" if s.steps_to is not None else "never",
+          f"{s.seeds_reaching}/{s.success.shape[0]}"]
+
+
+def _header(reference: str, threshold: float) -> list[str]:
+  t = f"{100 * threshold:g}%"
+  return ["agent", "seeds", "final success (mean ± SE)", "final IQM [95% CI]", "AUC",
+          f"% of {reference} AUC", f"steps to {t} (mean curve)", f"seeds reaching {t}"]
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+  lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+  return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def _notes(stats: list[AgentStats], reference: str, threshold: float) -> str:
+  t = f"{100 * threshold:g}%"
+  points = {(len(s.env_steps), int(s.env_steps[0]), int(s.env_steps[-1])) for s in stats}
+  lines = [
+      "- final: at each agent's last evaluation point; SE = std(ddof=1) / sqrt(seeds).",
+      "- IQM: rliable's interquartile mean (scipy.stats.trim_mean(x, 0.25)): with fewer "
+      "than 4 seeds nothing is trimmed and it equals the mean. 95% CI: percentile "
+      f"bootstrap over seeds ({_RESAMPLES} resamples, seed {_BOOT_SEED}).",
+      "- AUC: trapezoid area under the mean success curve over the agent's own evaluation "
+      "points, divided by their env-step range (1.0 = 100% success at every evaluation).",
+      f"- % of {reference} AUC: both areas over the evaluation points the agent shares with "
+      f"{reference} only (same x range); n/a where {reference} has no runs or its AUC is 0.",
+      f"- steps to {t}: the first evaluation point where the mean curve over seeds reaches "
+      f"{t}. seeds reaching {t}: seeds whose own curve reaches it at some evaluation.",
+  ]
+  if len(points) == 1:
+    n, lo, hi = next(iter(points))
+    lines.append(f"- every agent was evaluated at the same {n} points, {lo:,} to {hi:,} "
+                 "env steps.")
+  else:
+    for s in stats:
+      shared = ("" if s.common is None or len(s.common) == 0 else
+                f"; shared with {reference}: {len(s.common)} points, {int(s.common[0]):,} "
+                f"to {int(s.common[-1]):,}")
+      lines.append(f"- {s.agent}: {len(s.env_steps)} evaluation points, "
+                   f"{int(s.env_steps[0]):,} to {int(s.env_steps[-1]):,} env steps{shared}.")
+  return "\n".join(lines)
+
+
+def _write(path: str, text: str) -> None:
+  tmp = path + ".tmp"
+  with open(tmp, "w") as f:
+    f.write(text)
+  os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------ plots
+def plot_task(path: str, task: str, stats: list[AgentStats], threshold: float) -> bool:
+  """curves.png with two panels; False (nothing written) without matplotlib."""
+  try:
+    import matplotlib
+    matplotlib.use("Agg")  # files only, no display
+    import matplotlib.pyplot as plt
+  except ImportError:
+    return False
+  fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+  for s in stats:
+    x = s.env_steps
+    line, = axes[0].plot(x, s.mean, label=f"{s.agent} ({s.success.shape[0]} seeds)")
+    axes[0].fill_between(x, s.mean - s.se, s.mean + s.se, color=line.get_color(), alpha=0.2)
+    axes[1].plot(x, s.iqm, color=line.get_color(), label=s.agent)
+    axes[1].fill_between(x, s.ci[0], s.ci[1], color=line.get_color(), alpha=0.2)
+  for ax, title in zip(axes, ("mean ± standard error", "IQM, 95% bootstrap CI")):
+    ax.axhline(threshold, color="grey", lw=0.8, ls="--")
+    ax.set_title(f"{task}: {title}")
+    ax.set_xlabel("environment steps")
+    ax.grid(alpha=0.3)
+  axes[0].set_ylabel("success rate")
+  axes[0].set_ylim(-0.02, 1.02)
+  axes[0].legend(loc="lower right", fontsize="small")
+  fig.tight_layout()
+  tmp = path + ".tmp.png"
+  fig.savefig(tmp, dpi=120)
+  plt.close(fig)
+  os.replace(tmp, path)
+  return True
+
+
+# ------------------------------------------------------------------ main
+def main(argv):
+  if len(argv) > 1:
+    raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
+  results_dir, reference, threshold = FLAGS.results_dir, FLAGS.reference_agent, FLAGS.threshold
+  found = discover_tasks(results_dir)
+  tasks = list(dict.fromkeys(FLAGS.tasks)) or found
+  if not tasks:
+    raise app.UsageError(f"no runs in {results_dir} (expected <task>/<agent>/seed_<k>.csv)")
+  missing = [t for t in tasks if t not in found]
+  if missing:
+    raise app.UsageError(f"--tasks: no runs for {', '.join(missing)} in {results_dir}; "
+                         f"tasks with runs: {', '.join(found) or 'none'}")
+  header = _header(reference, threshold)
+  all_rows, warned = [], False
+  for task in tasks:
+    try:
+      stats = task_stats(results_dir, task, reference, threshold)
+    except (ValueError, FileNotFoundError) as e:
+      sys.exit(f"launch.aggregate: {e}")
+    rows = [_row(s) for s in stats]
+    all_rows += [[task] + r for r in rows]
+    task_dir = os.path.join(results_dir, task)
+    plotted = plot_task(os.path.join(task_dir, "curves.png"), task, stats, threshold)
+    if not plotted and not warned:
+      print('note: matplotlib is not installed (pip install -e ".[plots]"): writing tables '
+            "only, no curves.png")
+      warned = True
+    md = [f"# {task}", "",
+          f"Success rate over seeds from `{task}/<agent>/seed_<k>.csv` (launch.experiment; "
+          "each run's config, command and machine are in seed_<k>.json); regenerate with "
+          f"`python -m launch.aggregate --results_dir={results_dir} --tasks={task}`.", "",
+          _table(header, rows), "", _notes(stats, reference, threshold)]
+    if plotted:
+      md += ["", "![learning curves](curves.png)"]
+    _write(os.path.join(task_dir, "summary.md"), "\n".join(md) + "\n")
+    print(f"{task}: {len(stats)} agent(s) -> {os.path.join(task_dir, 'summary.md')}"
+          + (" and curves.png" if plotted else ""))
+  md = ["# Summary", "",
+        f"One row per task and agent; details, notes and curves in `<task>/summary.md`. "
+        f"Regenerate with `python -m launch.aggregate --results_dir={results_dir}`. "
+        f"% of {reference} AUC compares both agents over the evaluation points they share "
+        "(same x range).", "", _table(["task"] + header, all_rows)]
+  _write(os.path.join(results_dir, "summary.md"), "\n".join(md) + "\n")
+  print(f"summary of {len(tasks)} task(s) -> {os.path.join(results_dir, 'summary.md')}")
+
+
+if __name__ == "__main__":
+  app.run(main)

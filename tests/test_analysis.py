@@ -1,0 +1,234 @@
+"""Learning-curve statistics (roma_jax.analysis.curves) and the aggregator (launch.aggregate)."""
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+import pytest
+from absl import flags
+from absl.testing import flagsaver
+
+from roma_jax.analysis import curves as C
+
+
+# ----------------------------------------------------------------------- statistics
+def test_mean_and_standard_error():
+  x = np.array([[0.0, 1.0], [0.5, 1.0], [1.0, 1.0]])
+  mean, se = C.mean_and_standard_error(x)
+  np.testing.assert_allclose(mean, [0.5, 1.0])
+  np.testing.assert_allclose(se, [0.5 / np.sqrt(3), 0.0])  # std(ddof=1) of 0, .5, 1 is .5
+  mean, se = C.mean_and_standard_error(np.array([[0.3, 0.7]]))
+  np.testing.assert_allclose(mean, [0.3, 0.7])
+  np.testing.assert_array_equal(se, [0.0, 0.0])  # one seed: no spread, not NaN
+
+
+def test_iqm_known_values():
+  # Symmetric data: the middle 50% has the same mean as all of it.
+  assert C.interquartile_mean(np.arange(1.0, 9.0)) == pytest.approx(4.5)
+  # An outlier at either end is trimmed away (n=8: 2 values dropped per end).
+  assert C.interquartile_mean([1, 2, 3, 4, 5, 6, 7, 1000.0]) == pytest.approx(4.5)
+  assert C.interquartile_mean([-1000.0, 2, 3, 4, 5, 6, 7, 8]) == pytest.approx(4.5)
+  # By hand: n=6 drops floor(1.5)=1 per end of sorted [0, 0, 1, 1, 1, 5] -> mean(0, 1, 1, 1).
+  assert C.interquartile_mean([1, 5, 0, 1, 0, 1.0]) == pytest.approx(0.75)
+  # n=5 drops 1 per end: [.1 .3 .5 .7 .9] -> mean(.3, .5, .7).
+  assert C.interquartile_mean([0.9, 0.1, 0.5, 0.3, 0.7]) == pytest.approx(0.5)
+  # Fewer than 4 seeds: nothing is trimmed (rliable / scipy.stats.trim_mean behaviour).
+  assert C.interquartile_mean([0.0, 0.1, 0.9]) == pytest.approx(1.0 / 3)
+  # Per evaluation point over seeds (axis 0).
+  x = np.array([[0, 10], [1, 11], [2, 12], [100, -100.0]])
+  np.testing.assert_allclose(C.interquartile_mean(x, axis=0), [1.5, 10.5])
+
+
+def test_iqm_matches_scipy_trim_mean():
+  stats = pytest.importorskip("scipy.stats")
+  rng = np.random.default_rng(0)
+  for n in (1, 2, 3, 4, 5, 7, 10, 13):
+    x = rng.normal(size=(n, 6))
+    np.testing.assert_allclose(C.interquartile_mean(x, axis=0),
+                               stats.trim_mean(x, 0.25, axis=0), rtol=1e-12)
+
+
+def test_iqm_bootstrap_ci():
+  rng = np.random.default_rng(1)
+  x = rng.uniform(size=(5, 7))
+  lo, hi = C.iqm_bootstrap_ci(x, num_resamples=500, seed=3)
+  iqm = C.interquartile_mean(x, axis=0)
+  assert lo.shape == hi.shape == (7,)
+  assert np.all(lo <= iqm) and np.all(iqm <= hi) and np.all(lo < hi)
+  # Deterministic given the seed; another seed resamples differently.
+  lo2, hi2 = C.iqm_bootstrap_ci(x, num_resamples=500, seed=3)
+  np.testing.assert_array_equal(lo, lo2)
+  np.testing.assert_array_equal(hi, hi2)
+  lo3, _ = C.iqm_bootstrap_ci(x, num_resamples=500, seed=4)
+  assert not np.array_equal(lo, lo3)
+  # A wider confidence gives a wider interval.
+  lo99, hi99 = C.iqm_bootstrap_ci(x, num_resamples=500, confidence=0.99, seed=3)
+  assert np.all(lo99 <= lo) and np.all(hi <= hi99)
+  # Identical seeds: no uncertainty at all.
+  same = np.tile([[0.0, 0.25, 0.9]], (4, 1))
+  lo, hi = C.iqm_bootstrap_ci(same)
+  np.testing.assert_array_equal(lo, same[0])
+  np.testing.assert_array_equal(hi, same[0])
+  with pytest.raises(ValueError, match="confidence"):
+    C.iqm_bootstrap_ci(x, confidence=95)
+
+
+def test_trapezoid_auc_and_percent_of_reference():
+  steps = np.array([0, 100, 300])
+  assert C.auc(steps, [0.0, 1.0, 1.0]) == pytest.approx(50 + 200)
+  # Uneven spacing, [S, E] input: one area per seed.
+  np.testing.assert_allclose(C.auc(steps, [[0.0, 1.0, 1.0], [1.0, 1.0, 0.0]]), [250, 200])
+  # A linear ramp 0 -> 1 over [0, 1000] has half the area of the constant 1 curve.
+  x = np.linspace(0, 1000, 11)
+  assert C.auc(x, x / 1000) == pytest.approx(0.5 * C.auc(x, np.ones(11)))
+  with pytest.raises(ValueError, match="points"):
+    C.auc(steps, [0.0, 1.0])
+  assert C.percent_of_reference_auc(150.0, 300.0) == pytest.approx(50.0)
+  assert C.percent_of_reference_auc(360.0, 300.0) == pytest.approx(120.0)
+  assert np.isnan(C.percent_of_reference_auc(10.0, 0.0))  # reference never succeeded
+  np.testing.assert_allclose(C.percent_of_reference_auc([1.0, 2.0], [2.0, 0.0]), [50.0, np.nan])
+
+
+def test_steps_to_threshold():
+  steps = [0, 25_000, 50_000, 75_000]
+  assert C.steps_to_threshold(steps, [0.0, 0.5, 0.95, 0.85]) == 50_000  # first, not last
+  assert C.steps_to_threshold(steps, [0.0, 0.9, 1.0, 1.0]) == 25_000    # reaching counts
+  assert C.steps_to_threshold(steps, [0.0, 0.5, 0.89, 0.899]) is None
+  assert C.steps_to_threshold(steps, [0.0, 0.5, 0.6, 0.7], threshold=0.5) == 25_000
+
+
+def test_common_points_and_restrict():
+  a, b = np.array([0, 100, 200, 300]), np.array([0, 100, 200])
+  np.testing.assert_array_equal(C.common_points(a, b), [0, 100, 200])
+  np.testing.assert_array_equal(C.restrict(a, [[1, 2, 3, 4]], [100, 300]), [[2, 4]])
+  with pytest.raises(ValueError, match="not evaluation points"):
+    C.restrict(a, [1, 2, 3, 4], [150])
+
+
+def _write_seed(path, steps, success, returns=None):
+  from launch.runner import CSV_COLUMNS
+  os.makedirs(os.path.dirname(path), exist_ok=True)
+  seed = int(os.path.basename(path)[5:-4])
+  returns = [0.0] * len(steps) if returns is None else returns
+  with open(path, "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+    w.writeheader()
+    for s, sr, r in zip(steps, success, returns):
+      w.writerow(dict.fromkeys(CSV_COLUMNS, "nan") | {"env_steps": s, "seed": seed,
+                                                      "success_rate": sr, "return": r})
+
+
+def test_load_runs(tmp_path):
+  folder = tmp_path / "fill_cup" / "roma"
+  _write_seed(str(folder / "seed_10.csv"), [0, 50, 100], [0.0, 0.5, 1.0], [1.0, 2.0, 3.0])
+  _write_seed(str(folder / "seed_2.csv"), [0, 50, 100], [0.0, 0.25, 0.5])
+  (folder / "seed_3.csv.tmp").write_text("an unfinished write")  # ignored
+  steps, success, returns = C.load_runs(str(tmp_path), "fill_cup", "roma")
+  np.testing.assert_array_equal(steps, [0, 50, 100])
+  np.testing.assert_allclose(success, [[0.0, 0.25, 0.5], [0.0, 0.5, 1.0]])  # seed 2, seed 10
+  np.testing.assert_allclose(returns[1], [1.0, 2.0, 3.0])
+  with pytest.raises(FileNotFoundError, match="seed_"):
+    C.load_runs(str(tmp_path), "fill_cup", "gt")
+  # A seed evaluated elsewhere (a shorter run) cannot be averaged point by point.
+  _write_seed(str(folder / "seed_4.csv"), [0, 50], [0.0, 0.5])
+  with pytest.raises(ValueError, match="different env_steps"):
+    C.load_runs(str(tmp_path), "fill_cup", "roma")
+
+
+# ----------------------------------------------------------------------- aggregator
+_STEPS = [0, 100, 200, 300, 400]
+_SYNTHETIC = {
+    # toast_bread: gt mean [0, .5, 1, 1, 1] -> AUC 300, 90% at 200.
+    ("toast_bread", "gt"): (_STEPS, [[0, .4, 1, 1, 1], [0, .5, 1, 1, 1], [0, .6, 1, 1, 1]]),
+    # roma mean [0, .25, .5, .75, 1] -> AUC 200 = 66.7% of gt, 90% at 400.
+    ("toast_bread", "roma"): (_STEPS, [[0, .2, .5, .7, 1], [0, .3, .5, .8, 1],
+                                       [0, .25, .5, .75, 1]]),
+    # rodqn stopped at 200 steps, mean [0, .25, .5]: AUC 50 vs gt's 100 over the shared
+    # [0, 200] = 50% (not 50 / 300 over gt's whole range); never reaches 90%.
+    ("toast_bread", "rodqn"): ([0, 100, 200], [[0, .2, .4], [0, .3, .6], [0, .25, .5]]),
+    # fill_cup: gt never succeeds, so % of gt AUC is undefined.
+    ("fill_cup", "gt"): (_STEPS, [[0] * 5] * 3),
+    ("fill_cup", "roma"): (_STEPS, [[0, 0, 0, .5, .9], [0, 0, 0, .5, .95], [0, 0, 0, 0, .2]]),
+}
+
+
+@pytest.fixture
+def synthetic_results(tmp_path):
+  for (task, agent), (steps, curves) in _SYNTHETIC.items():
+    for seed, curve in enumerate(curves):
+      _write_seed(str(tmp_path / task / agent / f"seed_{seed}.csv"), steps, curve)
+  return tmp_path
+
+
+def _run_aggregate(**flag_values):
+  from launch import aggregate
+  flags.FLAGS.unparse_flags()
+  flags.FLAGS(["launch.aggregate"])
+  with flagsaver.flagsaver(**flag_values):
+    aggregate.main(["launch.aggregate"])
+
+
+def _table_rows(path):
+  """{first cell(s): cells} of the markdown table rows in `path`."""
+  rows = {}
+  for line in open(path).read().splitlines():
+    cells = [c.strip() for c in line.strip().strip("|").split("|")]
+    if line.startswith("| ") and cells[0] not in ("agent", "task"):
+      rows[tuple(cells[:2]) if cells[0] in ("toast_bread", "fill_cup") else cells[0]] = cells
+  return rows
+
+
+def test_aggregate_writes_summaries(synthetic_results, capsys):
+  _run_aggregate(results_dir=str(synthetic_results))
+  rows = _table_rows(synthetic_results / "toast_bread" / "summary.md")
+  assert list(rows) == ["gt", "roma", "rodqn"]  # the reference first
+  # agent, seeds, final mean +- SE, final IQM [CI], AUC, % of gt AUC, steps to 90%, reaching
+  assert rows["gt"][1:] == ["3", "100.0% ± 0.0", "100.0% [100.0, 100.0]", "0.750", "100.0%",
+                            "200", "3/3"]
+  assert rows["roma"][1] == "3" and rows["roma"][2] == "100.0% ± 0.0"
+  assert rows["roma"][4:] == ["0.500", "66.7%", "400", "3/3"]
+  assert rows["rodqn"][2] == f"50.0% ± {100 * np.std([.4, .6, .5], ddof=1) / np.sqrt(3):.1f}"
+  assert rows["rodqn"][4:] == ["0.250", "50.0%", "never", "0/3"]
+  text = (synthetic_results / "toast_bread" / "summary.md").read_text()
+  assert "same x range" in text and "rodqn: 3 evaluation points, 0 to 200" in text
+
+  fill = _table_rows(synthetic_results / "fill_cup" / "summary.md")
+  assert fill["gt"][5].startswith("n/a") and "AUC is 0" in fill["gt"][5]
+  assert fill["roma"][5].startswith("n/a") and fill["roma"][6:] == ["never", "2/3"]
+
+  overall = _table_rows(synthetic_results / "summary.md")
+  assert set(overall) == {(t, a) for t, a in _SYNTHETIC}
+  assert overall[("toast_bread", "roma")][6] == "66.7%"
+  # Only the tasks asked for; a task without runs is an error naming the ones found.
+  os.remove(synthetic_results / "summary.md")
+  _run_aggregate(results_dir=str(synthetic_results), tasks=["fill_cup"])
+  assert set(_table_rows(synthetic_results / "summary.md")) == {
+      ("fill_cup", "gt"), ("fill_cup", "roma")}
+  from absl import app
+  with pytest.raises(app.UsageError, match="fill_cup, toast_bread"):
+    _run_aggregate(results_dir=str(synthetic_results), tasks=["make_salad"])
+
+
+def test_aggregate_plots_curves(synthetic_results):
+  pytest.importorskip("matplotlib")
+  _run_aggregate(results_dir=str(synthetic_results), tasks=["toast_bread"])
+  png = synthetic_results / "toast_bread" / "curves.png"
+  assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+  assert "curves.png" in (synthetic_results / "toast_bread" / "summary.md").read_text()
+
+
+def test_aggregate_without_matplotlib(synthetic_results, monkeypatch, capsys):
+  import builtins
+  real_import = builtins.__import__
+
+  def no_matplotlib(name, *args, **kwargs):
+    if name.startswith("matplotlib"):
+      raise ImportError("no matplotlib here")
+    return real_import(name, *args, **kwargs)
+
+  monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+  _run_aggregate(results_dir=str(synthetic_results), tasks=["toast_bread"])
+  assert "matplotlib is not installed" in capsys.readouterr().out
+  assert (synthetic_results / "toast_bread" / "summary.md").exists()
+  assert not (synthetic_results / "toast_bread" / "curves.png").exists()
