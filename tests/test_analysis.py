@@ -192,6 +192,7 @@ def test_aggregate_writes_summaries(synthetic_results, capsys):
   assert rows["rodqn"][4:] == ["0.250", "50.0%", "never", "0/3"]
   text = (synthetic_results / "toast_bread" / "summary.md").read_text()
   assert "same x range" in text and "rodqn: 3 evaluation points, 0 to 200" in text
+  assert f"--results_dir={synthetic_results} --tasks=toast_bread" in text
 
   fill = _table_rows(synthetic_results / "fill_cup" / "summary.md")
   assert fill["gt"][5].startswith("n/a") and "AUC is 0" in fill["gt"][5]
