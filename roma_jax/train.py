@@ -44,6 +44,7 @@ class TrainConfig:
   weight_decay: float = 1e-2
   adam_b1: float = 0.9
   adam_b2: float = 0.999
+  adam_eps: float = 1e-8              # not stated in the paper (optax's default)
   max_grad_norm: float = 0.076
   gamma: float = 0.99
   target_smoothing: float = 0.00067   # eta_2, soft target update after every gradient step
@@ -132,7 +133,23 @@ def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
   return optax.chain(
       optax.clip_by_global_norm(config.max_grad_norm),
       optax.adamw(config.learning_rate, b1=config.adam_b1, b2=config.adam_b2,
-                  weight_decay=config.weight_decay))
+                  eps=config.adam_eps, weight_decay=config.weight_decay))
+
+
+def positive_match_rates(positive_index, object_index, next_object_index) -> dict:
+  """Does the cosine-matched positive (eq. 13) pick the same object at t+1? Checked with
+  the patches' object-table indices, which the agent never sees (issue 4 diagnostic).
+  positive_match: over all anchors; positive_match_visible: over anchors whose object is
+  still in view at t+1 (the others cannot match)."""
+  anchor = positive_index >= 0                                                  # [B, N]
+  chosen = jnp.take_along_axis(next_object_index, jnp.maximum(positive_index, 0), axis=1)
+  same = anchor & (chosen == object_index)
+  still_visible = anchor & jnp.any(
+      (object_index[:, :, None] == next_object_index[:, None, :])
+      & (next_object_index[:, None, :] >= 0), axis=-1)
+  rate = lambda hit, among: jnp.sum(hit) / jnp.maximum(jnp.sum(among), 1)
+  return dict(positive_match=rate(same, anchor),
+              positive_match_visible=rate(same & still_visible, still_visible))
 
 
 def make_gradient_step(config: TrainConfig, network, optimizer):
@@ -165,7 +182,9 @@ def make_gradient_step(config: TrainConfig, network, optimizer):
           tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives)
       loss = loss + config.model_beta * model_loss              # eq. 9
       metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
-                     positive_cosine=model_aux["positive_cosine"])
+                     positive_cosine=model_aux["positive_cosine"],
+                     **positive_match_rates(model_aux["positive_index"], batch.obs.object_index,
+                                            batch.next_obs.object_index))
     return loss, metrics
 
   def gradient_step(params, target_params, opt_state, batch: rb.Transition, key):

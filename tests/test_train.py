@@ -184,3 +184,18 @@ def test_seed_axis_shards_over_devices():
   out = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT], capture_output=True, text=True,
                        timeout=600, env=env)
   assert "SHARDED_OK" in out.stdout, out.stderr[-3000:]
+
+
+def test_positive_match_rates_use_object_indices():
+  # Batch of 1, 3 slots. Anchor 0 (object 7) -> positive slot 1 holding object 7: a match.
+  # Anchor 1 (object 4) -> slot 0 (object 9) while object 4 is gone at t+1: no match and not
+  # counted among the still-visible. Slot 2 is not an anchor (-1).
+  positive_index = jnp.array([[1, 0, -1]])
+  object_index = jnp.array([[7, 4, 2]])
+  next_object_index = jnp.array([[9, 7, -1]])
+  rates = train.positive_match_rates(positive_index, object_index, next_object_index)
+  np.testing.assert_allclose(rates["positive_match"], 0.5)
+  np.testing.assert_allclose(rates["positive_match_visible"], 1.0)
+  # The same anchors with object 4 still in view (slot 2) but not chosen: 1 of 2 visible.
+  rates = train.positive_match_rates(positive_index, object_index, jnp.array([[9, 7, 4]]))
+  np.testing.assert_allclose(rates["positive_match_visible"], 0.5)
