@@ -352,11 +352,25 @@ def write_results(job: Job, runs_dir: str, sweep_command: str, machine_info: dic
         # This invocation's run_training (compiles included; a resumed run's earlier
         # segments are not counted).
         wall_time_s=round(job.wall_s, 2),
+        # The training loop over all invocations, from metrics.csv's wall_s (it restarts
+        # at 0 in each invocation; compiles before the first evaluation are not in it).
+        training_wall_s=round(_training_wall_s(mine), 2),
         final=dict(env_steps=int(last["env_steps"]), success_rate=float(last["success_rate"]),
                    **{"return": float(last["return"])}),
         machine=machine_info)
     # The json last: a seed counts as finished only once both files are complete.
     _write_atomic(json_path, json.dumps(record, indent=2) + "\n")
+
+
+def _training_wall_s(rows) -> float:
+  total, segment_max, previous = 0.0, 0.0, -1.0
+  for r in rows:
+    wall = float(r["wall_s"])
+    if wall < previous:  # a new invocation (resume) starts its clock again
+      total += segment_max
+      segment_max = 0.0
+    segment_max, previous = max(segment_max, wall), wall
+  return total + segment_max
 
 
 def _final_success(job: Job) -> str:

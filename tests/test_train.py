@@ -199,3 +199,31 @@ def test_positive_match_rates_use_object_indices():
   # The same anchors with object 4 still in view (slot 2) but not chosen: 1 of 2 visible.
   rates = train.positive_match_rates(positive_index, object_index, jnp.array([[9, 7, 4]]))
   np.testing.assert_allclose(rates["positive_match_visible"], 0.5)
+
+
+
+def test_training_lifts_success_above_random_on_an_nt_task():
+  """Behaviour: the gt agent learns toast_bread_nt (no transport) within 50K samples,
+  well above the random policy's success rate; both are measured here.
+
+  The paper's protocol except the budget and target smoothing 0.005: with Table 3's
+  0.00067 the run learns more slowly and later collapses
+  (results/investigation/learning.md). Two seeds are trained together (vmapped) and
+  their mean is checked, because when a single seed first sees the reward is luck."""
+  # 20K evaluation frames (40 episodes per seed) so that the rates are not too coarse.
+  config = train.TrainConfig(task="toast_bread_nt", agent="gt", total_steps=50_000,
+                             learning_rate=1e-4, target_smoothing=0.005, eval_frames=20_000)
+  trainer = train.make_train(config)
+  keys = jax.vmap(jax.random.key)(jnp.arange(2, dtype=jnp.uint32))
+  eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+  state = jax.jit(jax.vmap(trainer.init))(keys)
+  random_policy = jax.jit(jax.vmap(train.make_train(config.replace(eval_epsilon=1.0)).evaluate))
+  random_rate = float(jnp.mean(random_policy(state, eval_keys)["success_rate"]))
+  step = jax.jit(jax.vmap(trainer.train_step), donate_argnums=0)
+  for _ in range(config.num_train_steps):
+    state, _ = step(state)
+  trained = jax.jit(jax.vmap(trainer.evaluate))(state, eval_keys)["success_rate"]
+  trained_rate = float(jnp.mean(trained))
+  print(f"success rate: random {random_rate:.3f}, trained {trained_rate:.3f} (per seed "
+        f"{np.asarray(trained).round(3).tolist()})")
+  assert trained_rate >= max(0.15, random_rate + 0.1), (random_rate, trained_rate)
