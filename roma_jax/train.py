@@ -40,7 +40,10 @@ class TrainConfig:
   updates_per_collect: int = 500      # m: not stated in the paper; chosen by measurement
   batch_size: int = 50
   replay_capacity: int = 200_000
-  learning_rate: float = 1e-3         # C.1 says 1e-3, Table 3 says 1.8e-5: configurable
+  # C.1 says 1e-3, Table 3 says 1.8e-5. Table 3's value is the one that learns here: 1e-3
+  # and 3e-4 diverge, 1e-4 and 5e-5 learn and then collapse, while 1.8e-5 reaches 100% on
+  # toast_bread_nt with gt (results/investigation/learning.md).
+  learning_rate: float = 1.8e-5
   weight_decay: float = 1e-2
   adam_b1: float = 0.9
   adam_b2: float = 0.999
