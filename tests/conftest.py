@@ -195,3 +195,15 @@ def assert_trees_match(a, b, atol: float = 1e-5):
       np.testing.assert_allclose(x, y, atol=atol, rtol=0, err_msg=str(path[0]))
     else:
       np.testing.assert_array_equal(x, y, err_msg=str(path[0]))
+
+
+def run_absl_main(module, **flag_values):
+  """Call an absl program's main (launch.train, launch.aggregate, ...) in-process with
+  the given flag values, starting from the defaults."""
+  from absl import flags
+  from absl.testing import flagsaver
+  name = module.__name__
+  flags.FLAGS.unparse_flags()
+  flags.FLAGS([name])
+  with flagsaver.flagsaver(**flag_values):
+    module.main([name])

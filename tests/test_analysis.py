@@ -6,8 +6,7 @@ import os
 
 import numpy as np
 import pytest
-from absl import flags
-from absl.testing import flagsaver
+from conftest import run_absl_main
 
 from roma_jax.analysis import curves as C
 
@@ -163,10 +162,7 @@ def synthetic_results(tmp_path):
 
 def _run_aggregate(**flag_values):
   from launch import aggregate
-  flags.FLAGS.unparse_flags()
-  flags.FLAGS(["launch.aggregate"])
-  with flagsaver.flagsaver(**flag_values):
-    aggregate.main(["launch.aggregate"])
+  run_absl_main(aggregate, **flag_values)
 
 
 def _table_rows(path):

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from absl.testing import flagsaver
+from conftest import run_absl_main
 
 from roma_jax import checkpoint, train
 
@@ -110,12 +110,8 @@ _LAUNCH_FLAGS = dict(task="make_coffee_nt", agent="roma", num_envs=2, collect_st
 
 
 def _run_launcher(**flag_values):
-  from absl import flags
   from launch import train as launcher
-  flags.FLAGS.unparse_flags()
-  flags.FLAGS(["launch.train"])
-  with flagsaver.flagsaver(**flag_values):
-    launcher.main(["launch.train"])
+  run_absl_main(launcher, **flag_values)
 
 
 def _rows(logdir):
