@@ -27,7 +27,8 @@ def restore(path: str, template):
     data = f.read()
   target = jax.device_get(_keys_to_data(template))
   try:
-    restored = serialization.from_bytes(target, data)
+    raw = serialization.msgpack_restore(data)
+    restored = serialization.from_state_dict(target, _fill_absent_fields(raw, target))
   except Exception as e:  # msgpack / structure errors: name the file and keep it
     raise ValueError(f"checkpoint {path} is corrupt or from another configuration "
                      f"({type(e).__name__}: {e}); it was left untouched") from e
@@ -36,6 +37,16 @@ def restore(path: str, template):
   if mismatch:
     raise ValueError(f"checkpoint {path} does not match this configuration: shapes {mismatch[:3]}")
   return _data_to_keys(restored, template)
+
+
+def _fill_absent_fields(raw, target):
+  # A field added later with the value None (an optional feature that is off, e.g.
+  # TrainState.oracle) is absent from older checkpoints: those still restore.
+  if isinstance(raw, dict):
+    for name, value in serialization.to_state_dict(target).items():
+      if value is None and name not in raw:
+        raw[name] = None
+  return raw
 
 
 def _keys_to_data(tree):

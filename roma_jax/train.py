@@ -23,6 +23,7 @@ import roma_jax.env as grid
 from roma_jax import replay as rb
 from roma_jax.agent import networks, objectives
 from roma_jax.env import objects as O
+from roma_jax.env import oracle
 from roma_jax.env.next_step import NextStepAutoReset
 from roma_jax.env.types import checked_replace
 
@@ -62,6 +63,10 @@ class TrainConfig:
   model_negatives: int = 20
   model_beta: float = 1e-3
   max_episode_steps: int = 500
+  # Beyond the paper, a diagnostic (issue 4): the share of training episodes in which the
+  # scripted oracle acts instead of the agent. It separates "cannot explore to the reward"
+  # from "cannot learn from it". Evaluation never uses the oracle; 0 is the paper's protocol.
+  oracle_episodes: float = 0.0
 
   @property
   def samples_per_step(self) -> int:
@@ -90,6 +95,8 @@ class TrainConfig:
     if self.replay_capacity < self.samples_per_step:
       raise ValueError(f"replay_capacity={self.replay_capacity} < samples per collection "
                        f"({self.samples_per_step})")
+    if not 0.0 <= self.oracle_episodes <= 1.0:
+      raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
 
 
@@ -105,6 +112,14 @@ class TrainState:
   key: chex.Array
   env_steps: chex.Array       # int32: samples collected so far
   updates: chex.Array         # int32: gradient steps so far
+  oracle: Optional["OracleEpisodes"] = None  # only when config.oracle_episodes > 0
+
+
+@struct.dataclass
+class OracleEpisodes:
+  """Per-env carry of the oracle-episode diagnostic (TrainConfig.oracle_episodes)."""
+  active: chex.Array          # bool [num_envs]: the current episode follows the oracle
+  plan: oracle.OracleState    # batched: the oracle's position in the task plan
 
 
 def replay_fields(agent: str) -> tuple[str, ...]:
@@ -219,6 +234,12 @@ def make_train(config: TrainConfig):
     frac = jnp.clip(env_steps / config.epsilon_decay_steps, 0.0, 1.0)
     return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
 
+  use_oracle = config.oracle_episodes > 0   # static: the paper's graph is unchanged at 0
+  v_oracle = jax.vmap(oracle.oracle_action, in_axes=(None, None, 0, 0))
+
+  def draw_oracle_episodes(key):
+    return jax.random.uniform(key, (n,)) < config.oracle_episodes
+
   def init(key) -> TrainState:
     k_net, k_env, k_state = jax.random.split(key, 3)
     env_state, ts = v_reset(jax.random.split(k_env, n), env_params)
@@ -226,10 +247,15 @@ def make_train(config: TrainConfig):
     params = network.init(k_net, obs)
     one_obs = jax.tree.map(lambda x: x[0], obs)
     buffer = rb.replay_init(one_obs, n, config.replay_capacity, fields)
+    oracle_carry = None
+    if use_oracle:
+      oracle_carry = OracleEpisodes(
+          active=draw_oracle_episodes(jax.random.fold_in(k_state, 1)),
+          plan=jax.vmap(lambda _: oracle.oracle_init())(jnp.arange(n)))
     return TrainState(params=params, target_params=params, opt_state=optimizer.init(params),
                       buffer=buffer, env_state=env_state, obs=obs,
                       episode_return=jnp.zeros(n), key=k_state, env_steps=jnp.int32(0),
-                      updates=jnp.int32(0))
+                      updates=jnp.int32(0), oracle=oracle_carry)
 
   # ------------------------------------------------------------------ collection
   def collect(state: TrainState):
@@ -239,23 +265,43 @@ def make_train(config: TrainConfig):
       q = network.apply(state.params, state.obs).q
       eps = epsilon_at(state.env_steps)
       actions = epsilon_greedy(k_act, q, state.obs.patch_mask, eps)
+      by_agent = jnp.ones(n, bool)
+      if use_oracle:
+        oracle_actions, plan = v_oracle(env.config, env_params, state.env_state.env_state,
+                                        state.oracle.plan)
+        by_agent = ~state.oracle.active
+        actions = jnp.where(by_agent, actions, oracle_actions)
       env_state, ts, is_reset = v_step(jax.random.split(k_env, n), state.env_state, actions,
                                        env_params)
       buffer = rb.replay_add(state.buffer, state.obs, actions, ts.reward, ts.terminated,
                              ts.truncated, is_reset)
       ret = state.episode_return + jnp.where(is_reset, 0.0, ts.reward)
       done = (ts.terminated | ts.truncated) & ~is_reset
-      stats = dict(episodes=stats["episodes"] + jnp.sum(done),
-                   successes=stats["successes"] + jnp.sum(done & ts.terminated),
-                   return_sum=stats["return_sum"] + jnp.sum(jnp.where(done, ret, 0.0)),
-                   interactions=stats["interactions"] + jnp.sum((actions >= O.NUM_NAV) & ~is_reset))
+      # Training statistics count the agent's own episodes only.
+      own = done & by_agent
+      stats = dict(episodes=stats["episodes"] + jnp.sum(own),
+                   successes=stats["successes"] + jnp.sum(own & ts.terminated),
+                   return_sum=stats["return_sum"] + jnp.sum(jnp.where(own, ret, 0.0)),
+                   interactions=stats["interactions"] + jnp.sum((actions >= O.NUM_NAV) & ~is_reset),
+                   oracle_episodes=stats["oracle_episodes"] + jnp.sum(done & ~by_agent),
+                   oracle_successes=stats["oracle_successes"]
+                   + jnp.sum(done & ~by_agent & ts.terminated))
+      oracle_carry = state.oracle
+      if use_oracle:
+        # A new episode starts on the reset step: draw who acts in it, restart the plan.
+        key, k_draw = jax.random.split(key)
+        fresh = jax.vmap(lambda _: oracle.oracle_init())(jnp.arange(n))
+        oracle_carry = OracleEpisodes(
+            active=jnp.where(is_reset, draw_oracle_episodes(k_draw), state.oracle.active),
+            plan=jax.tree.map(lambda f, p: jnp.where(is_reset, f, p), fresh, plan))
       state = state.replace(buffer=buffer, env_state=env_state, obs=ts.observation,
                             episode_return=jnp.where(done, 0.0, ret), key=key,
-                            env_steps=state.env_steps + n)
+                            env_steps=state.env_steps + n, oracle=oracle_carry)
       return (state, stats), None
 
     zero = dict(episodes=jnp.int32(0), successes=jnp.int32(0), return_sum=jnp.float32(0.0),
-                interactions=jnp.int32(0))
+                interactions=jnp.int32(0), oracle_episodes=jnp.int32(0),
+                oracle_successes=jnp.int32(0))
     (state, stats), _ = jax.lax.scan(one_step, (state, zero), None, length=config.collect_steps)
     return state, stats
 
@@ -287,6 +333,10 @@ def make_train(config: TrainConfig):
                    train_success_rate=stats["successes"] / episodes,
                    train_return=stats["return_sum"] / episodes,
                    interaction_fraction=stats["interactions"] / config.samples_per_step)
+    if use_oracle:
+      metrics.update(oracle_episodes=stats["oracle_episodes"],
+                     oracle_success_rate=stats["oracle_successes"]
+                     / jnp.maximum(stats["oracle_episodes"], 1))
     return state, metrics
 
   # ------------------------------------------------------------------ evaluation

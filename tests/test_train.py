@@ -101,6 +101,51 @@ def test_bad_config_values():
     TINY.replace(eval_every=33).validate()
   with pytest.raises(ValueError, match="Unknown TrainConfig field"):
     TINY.replace(learning_rat=1e-3)
+  with pytest.raises(ValueError, match=r"oracle_episodes must be in \[0, 1\]"):
+    TINY.replace(oracle_episodes=1.5).validate()
+
+
+def test_oracle_episodes_act_in_training_only():
+  # All training episodes follow the scripted oracle: every one that ends succeeds (the
+  # oracle needs <= 18 steps on the NT tasks, the limit is 40), the agent's own count is 0,
+  # and the replay holds the reward. Evaluation is still the agent's policy.
+  config = TINY.replace(agent="gt", oracle_episodes=1.0, collect_steps=40,
+                        max_episode_steps=40, eval_every=80, eval_frames=80)
+  tr = train.make_train(config)
+  state = jax.jit(tr.init)(jax.random.key(0))
+  assert bool(jnp.all(state.oracle.active))
+  step = jax.jit(chex.assert_max_traces(tr.train_step, n=1))
+  episodes = 0
+  for _ in range(2):
+    state, metrics = step(state)
+    episodes += int(metrics["oracle_episodes"])
+    assert int(metrics["train_episodes"]) == 0
+    if int(metrics["oracle_episodes"]):
+      assert float(metrics["oracle_success_rate"]) == 1.0
+  assert episodes >= 2 * config.num_envs
+  assert float(jnp.sum(state.buffer.reward > 0)) >= episodes
+  untrained = jax.jit(tr.evaluate)(jax.jit(tr.init)(jax.random.key(0)), jax.random.key(1))
+  assert int(untrained["episodes"]) > 0
+  # A share in between: episodes are drawn per env and per episode, both kinds occur.
+  mixed = train.make_train(config.replace(oracle_episodes=0.5, num_envs=8, eval_every=320,
+                                               replay_capacity=640))
+  m_state = jax.jit(mixed.init)(jax.random.key(0))
+  active = np.asarray(m_state.oracle.active)
+  assert active.any() and not active.all()
+
+
+def test_checkpoint_without_the_oracle_field_restores(trainer, tmp_path):
+  # Checkpoints written before TrainState.oracle existed lack the key: they still load.
+  from flax import serialization
+  state = jax.jit(trainer.init)(jax.random.key(3))
+  assert state.oracle is None
+  old = serialization.to_state_dict(jax.device_get(checkpoint._keys_to_data(state)))
+  del old["oracle"]
+  path = tmp_path / "old.msgpack"
+  path.write_bytes(serialization.msgpack_serialize(old))
+  restored = checkpoint.restore(str(path), jax.jit(trainer.init)(jax.random.key(99)))
+  chex.assert_trees_all_equal(jax.tree.map(np.asarray, restored.params),
+                              jax.tree.map(np.asarray, state.params))
 
 
 # ----------------------------------------------------------------------- launcher
