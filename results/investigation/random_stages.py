@@ -13,7 +13,6 @@ from roma_jax.env.objects import ObjType as T
 from roma_jax.env.types import HELD
 from roma_jax.train import valid_action_mask
 
-N = int(sys.argv[1]) if len(sys.argv) > 1 else 512
 STEPS = 500
 # (task, object types that count as "the task object", receptacle type)
 STAGES = {
@@ -69,6 +68,7 @@ def oracle_steps(key, params, env):
 
 
 def main():
+  N = int(sys.argv[1]) if len(sys.argv) > 1 else 512
   env, _ = roma_jax.make("toast_bread", pixels=False)
   print(f"uniform valid-action policy, {N} episodes of {STEPS} steps per task (symbolic env)")
   print("| task | task object held | in its receptacle | success | steps holding it (mean) | oracle steps (mean over 64 spawns) |")
