@@ -240,6 +240,8 @@ def make_train(config: TrainConfig):
   def draw_oracle_episodes(key):
     return jax.random.uniform(key, (n,)) < config.oracle_episodes
 
+  fresh_plans = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)), oracle.oracle_init())
+
   def init(key) -> TrainState:
     k_net, k_env, k_state = jax.random.split(key, 3)
     env_state, ts = v_reset(jax.random.split(k_env, n), env_params)
@@ -250,8 +252,7 @@ def make_train(config: TrainConfig):
     oracle_carry = None
     if use_oracle:
       oracle_carry = OracleEpisodes(
-          active=draw_oracle_episodes(jax.random.fold_in(k_state, 1)),
-          plan=jax.vmap(lambda _: oracle.oracle_init())(jnp.arange(n)))
+          active=draw_oracle_episodes(jax.random.fold_in(k_state, 1)), plan=fresh_plans)
     return TrainState(params=params, target_params=params, opt_state=optimizer.init(params),
                       buffer=buffer, env_state=env_state, obs=obs,
                       episode_return=jnp.zeros(n), key=k_state, env_steps=jnp.int32(0),
@@ -290,10 +291,9 @@ def make_train(config: TrainConfig):
       if use_oracle:
         # A new episode starts on the reset step: draw who acts in it, restart the plan.
         key, k_draw = jax.random.split(key)
-        fresh = jax.vmap(lambda _: oracle.oracle_init())(jnp.arange(n))
         oracle_carry = OracleEpisodes(
             active=jnp.where(is_reset, draw_oracle_episodes(k_draw), state.oracle.active),
-            plan=jax.tree.map(lambda f, p: jnp.where(is_reset, f, p), fresh, plan))
+            plan=jax.tree.map(lambda f, p: jnp.where(is_reset, f, p), fresh_plans, plan))
       state = state.replace(buffer=buffer, env_state=env_state, obs=ts.observation,
                             episode_return=jnp.where(done, 0.0, ret), key=key,
                             env_steps=state.env_steps + n, oracle=oracle_carry)
