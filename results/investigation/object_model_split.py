@@ -12,22 +12,17 @@ indices (never seen by the agent), the slot j holding the same object at t+1:
            next slots of the same transition (C-SWM's Hits@1, ties broken by argmax).
 The same numbers for an untrained network on the same transitions give the baseline.
 """
-import json, sys
+import os, sys
 import jax, jax.numpy as jnp, numpy as np
-from roma_jax import train, checkpoint, replay as rb
-from roma_jax.agent import objectives
-from roma_jax.env import objects as O
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from run_dir import load_run  # noqa: E402
+from roma_jax import replay as rb  # noqa: E402
+from roma_jax.agent import objectives  # noqa: E402
+from roma_jax.env import objects as O  # noqa: E402
 
-logdir = sys.argv[1]
+tr, seeds, state = load_run(sys.argv[1])
 num_batches = int(sys.argv[2]) if len(sys.argv) > 2 else 20
-info = json.load(open(f"{logdir}/config.json"))
-cfg = train.TrainConfig(**info["config"])
-tr = train.make_train(cfg)
 net = tr.network
-seeds = info["seeds"]
-keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
-state = jax.jit(jax.vmap(tr.init))(keys)
-state = checkpoint.restore(f"{logdir}/checkpoint.msgpack", state)
 print("checkpoint env_steps per seed:", np.asarray(state.env_steps).tolist())
 
 

@@ -3,20 +3,17 @@ the same stages as random_stages.py, from a run's checkpoint.
 
 Usage: python results/investigation/policy_stages.py <logdir> [episodes_per_seed]
 """
-import json, os, sys
-import jax, jax.numpy as jnp, numpy as np
+import os, sys
+import jax, numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from random_stages import STAGES, STEPS, stages  # noqa: E402
-from roma_jax import train, checkpoint  # noqa: E402
+from run_dir import load_run  # noqa: E402
+from roma_jax import train  # noqa: E402
 
-logdir = sys.argv[1]
+tr, seeds, state = load_run(sys.argv[1])
 episodes = int(sys.argv[2]) if len(sys.argv) > 2 else 50
-info = json.load(open(f"{logdir}/config.json"))
-cfg = train.TrainConfig(**info["config"])
-tr = train.make_train(cfg)
+cfg = tr.config
 kinds, receptacle = STAGES[cfg.task]
-keys = jax.vmap(jax.random.key)(jnp.asarray(info["seeds"], jnp.uint32))
-state = checkpoint.restore(f"{logdir}/checkpoint.msgpack", jax.jit(jax.vmap(tr.init))(keys))
 print("env_steps:", np.asarray(state.env_steps).tolist())
 
 
@@ -41,7 +38,7 @@ def episode(params, key):
 
 
 many = jax.jit(jax.vmap(episode, in_axes=(None, 0)))
-for i, s in enumerate(info["seeds"]):
+for i, s in enumerate(seeds):
   params = jax.tree.map(lambda x: x[i], state.params)
   held, placed, done = many(params, jax.random.split(jax.random.key(7), episodes))
   print(f"seed {s}: task object held {float(held.mean()):.0%}, in its receptacle "

@@ -2,20 +2,15 @@
 
 Usage: python results/investigation/replay_rewards.py <logdir>
 """
-import json, sys
-import jax, jax.numpy as jnp, numpy as np
-from roma_jax import train, checkpoint
+import os, sys
+import numpy as np
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from run_dir import load_run  # noqa: E402
 
-logdir = sys.argv[1]
-info = json.load(open(f"{logdir}/config.json"))
-cfg = train.TrainConfig(**info["config"])
-tr = train.make_train(cfg)
-keys = jax.vmap(jax.random.key)(jnp.asarray(info["seeds"], jnp.uint32))
-state = checkpoint.restore(f"{logdir}/checkpoint.msgpack", jax.jit(jax.vmap(tr.init))(keys))
+_, seeds, state = load_run(sys.argv[1])
 buf = state.buffer
 print("env_steps:", np.asarray(state.env_steps).tolist())
-stored = np.asarray(buf.size) if hasattr(buf, "size") else None
-for i, s in enumerate(info["seeds"]):
+for i, s in enumerate(seeds):
   term = np.asarray(buf.terminated[i]).astype(bool)
   rew = np.asarray(buf.reward[i])
   print(f"seed {s}: terminal (task completed) transitions in replay: {int(term.sum())}, "
