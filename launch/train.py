@@ -48,13 +48,15 @@ flags.DEFINE_float("model_beta", None, "Object-model loss coefficient.")
 flags.DEFINE_float("model_tau", None, "Object-model temperature.")
 flags.DEFINE_float("model_clip", None, "Object-model clip m (<= 0 disables it).")
 flags.DEFINE_integer("max_episode_steps", None, "Episode time limit.")
+flags.DEFINE_float("cell_size", None, "Grid cell size in metres (default 0.25, AI2-THOR's "
+                   "step; 0.5 reproduces the first Grid Kitchen layout).")
 flags.DEFINE_float("oracle_episodes", None, "Diagnostic beyond the paper: share of training "
                    "episodes the scripted oracle acts in (evaluation never uses it).")
 
 _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
               "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
-              "model_clip", "max_episode_steps", "oracle_episodes")
+              "model_clip", "max_episode_steps", "cell_size", "oracle_episodes")
 
 
 def config_from_flags():

@@ -63,6 +63,7 @@ class TrainConfig:
   model_negatives: int = 20
   model_beta: float = 1e-3
   max_episode_steps: int = 500
+  cell_size: float = 0.25             # metres per grid cell (EnvConfig.cell_size; 0.5 before)
   # Beyond the paper, a diagnostic (issue 4): the share of training episodes in which the
   # scripted oracle acts instead of the agent. It separates "cannot explore to the reward"
   # from "cannot learn from it". Evaluation never uses the oracle; 0 is the paper's protocol.
@@ -95,6 +96,8 @@ class TrainConfig:
     if self.replay_capacity < self.samples_per_step:
       raise ValueError(f"replay_capacity={self.replay_capacity} < samples per collection "
                        f"({self.samples_per_step})")
+    if not self.cell_size > 0.0:
+      raise ValueError(f"cell_size must be positive (metres), got {self.cell_size}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -221,7 +224,7 @@ def make_train(config: TrainConfig):
   config = config.validate()
   env, env_params = grid.make(config.task, preset=config.preset,
                               randomize=config.randomize_layout,
-                              max_steps=config.max_episode_steps)
+                              max_steps=config.max_episode_steps, cell_size=config.cell_size)
   wrapper = NextStepAutoReset(env)
   network = networks.make_network(config.agent, config.preset)
   optimizer = make_optimizer(config)

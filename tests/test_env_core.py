@@ -125,7 +125,8 @@ def test_spawn_on_floor_facing_north(pixel_fns):
     assert int(state.yaw) == 0 and int(state.pitch) == PITCH0
     assert int(state.step_count) == 0 and int(state.held) == -1
     loc = np.asarray(ts.observation.loc)
-    np.testing.assert_allclose(loc, [(c + 0.5) * 0.5, (r + 0.5) * 0.5,
+    cs = PIXEL_CONFIG.cell_size
+    np.testing.assert_allclose(loc, [(c + 0.5) * cs, (r + 0.5) * cs,
                                      PIXEL_CONFIG.eye_height, 0.0, 0.0, 0.0], atol=1e-6)
     # The episode starts from the task's initial object table.
     chex.assert_trees_all_equal(state.objects, params.init_objects)

@@ -372,8 +372,8 @@ def test_carrying_a_plate_carries_its_contents():
     assert apple in np.asarray(k.state.visible_idx)
     assert plate in np.asarray(k.state.visible_idx)
   assert moved >= 3
-  assert np.linalg.norm(pos[plate] - pos0[plate]) > 0.4
-  assert np.linalg.norm(pos[apple] - pos0[apple]) > 0.4
+  assert np.linalg.norm(pos[plate] - pos0[plate]) > PIXEL_CONFIG.cell_size   # it went along
+  assert np.linalg.norm(pos[apple] - pos0[apple]) > PIXEL_CONFIG.cell_size
   # Putting the plate on the table completes the task with the apple still on it.
   ts = k.interact(I.Put, "DiningTable", expect_ok=True)
   assert bool(ts.success) and bool(ts.terminated)

@@ -34,11 +34,12 @@ def test_viewpoint_changes_the_patch():
   k = Kitchen("make_coffee")
   fridge = k.idx("Fridge")
   assert kitchen.cell_char(0, 1) == "F"
-  near = _patch(*_pose(k, (1, 1), 0), fridge)        # in front, ~0.7 m
-  near_down = _patch(*_pose(k, (1, 1), 0, PITCHES.index(-30)), fridge)
-  mid = _patch(*_pose(k, (2, 1), 0), fridge)         # in front, ~1.1 m
-  far = _patch(*_pose(k, (4, 1), 0), fridge)         # in front, ~2.1 m
-  side = _patch(*_pose(k, (1, 3), 3), fridge)        # from the east side, ~1.2 m
+  assert PIXEL_CONFIG.cell_size == 0.25   # the poses below are chosen for 0.25 m cells
+  near = _patch(*_pose(k, (3, 1), 0), fridge)        # in front, ~0.9 m
+  near_down = _patch(*_pose(k, (3, 1), 0, PITCHES.index(-30)), fridge)
+  mid = _patch(*_pose(k, (4, 1), 0), fridge)         # in front, ~1.1 m
+  far = _patch(*_pose(k, (8, 1), 0), fridge)         # in front, ~2.1 m
+  side = _patch(*_pose(k, (1, 5), 3), fridge)        # from the east side, ~1.2 m
   # Only the camera pitch differs: same distance and side, same patch.
   np.testing.assert_array_equal(near, near_down)
   # Another distance: another scale of the sprite.
@@ -128,7 +129,7 @@ def test_closed_fridge_patch_does_not_reveal_contents():
   fridge's patch must look the same whether or not something is inside."""
   k = Kitchen("make_coffee")
   fridge, mug = k.idx("Fridge"), k.idx("Mug")
-  near = ((1, 1), 0)   # right in front of the fridge, where its door overlay is drawn
+  near = ((3, 1), 0)   # in front of the fridge (~0.9 m), where its door overlay is drawn
   closed_empty = _patch(*_pose(k, *near), fridge)
   k.interact(I.Open, "Fridge", expect_ok=True)
   open_empty = _patch(*_pose(k, *near), fridge)

@@ -1,7 +1,7 @@
 """How far a uniform valid-action policy (epsilon-greedy's exploration) gets through each
 transport task's plan within one 500-step episode, from the true object table.
 
-Usage: python results/investigation/random_stages.py [num_episodes]
+Usage: python results/investigation/random_stages.py [num_episodes] [cell_size_m]
 Stages (per episode, reached at least once): the task object held; the task object in
 its receptacle; success. Also: mean steps the oracle needs (proves the time limit allows it).
 """
@@ -69,8 +69,10 @@ def oracle_steps(key, params, env):
 
 def main():
   N = int(sys.argv[1]) if len(sys.argv) > 1 else 512
-  env, _ = roma_jax.make("toast_bread", pixels=False)
-  print(f"uniform valid-action policy, {N} episodes of {STEPS} steps per task (symbolic env)")
+  overrides = {"cell_size": float(sys.argv[2])} if len(sys.argv) > 2 else {}
+  env, _ = roma_jax.make("toast_bread", pixels=False, **overrides)
+  print(f"uniform valid-action policy, {N} episodes of {STEPS} steps per task (symbolic env, "
+        f"cell {env.config.cell_size} m)")
   print("| task | task object held | in its receptacle | success | steps holding it (mean) | oracle steps (mean over 64 spawns) |")
   print("|---|---|---|---|---|---|")
   for name, (kinds, rec) in STAGES.items():

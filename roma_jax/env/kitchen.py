@@ -25,6 +25,8 @@ KITCHEN_MAP = (
     "c.........c",
     "#ccccccccc#",
 )
+# The cell size the in-cell offsets of tasks.FIXTURES and task items are written for.
+LAYOUT_CELL_SIZE = 0.5
 H = len(KITCHEN_MAP)
 W = len(KITCHEN_MAP[0])
 # name: (height in m, grey level in the ego image, blocks line of sight)

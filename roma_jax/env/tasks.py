@@ -247,11 +247,16 @@ def _item_offset(i: int) -> tuple[float, float]:
   return (((i * 7) % 5 - 2) * 0.05, ((i * 3) % 5 - 2) * 0.05)
 
 
-def build_object_table(spec: TaskSpec, capacity: int):
-  """Returns (ObjectTable as NumPy arrays, movable mask, names -> index)."""
+def build_object_table(spec: TaskSpec, capacity: int, cell_size: float = kitchen.LAYOUT_CELL_SIZE):
+  """Returns (ObjectTable as NumPy arrays, movable mask, names -> index).
+
+  Offsets inside a cell are written for kitchen.LAYOUT_CELL_SIZE and scale with cell_size,
+  so every object stays inside its cell whatever the cell size.
+  """
   rows: list[dict] = []
   names: dict[str, int] = {}
-  cs = 0.5
+  cs = cell_size
+  k = cell_size / kitchen.LAYOUT_CELL_SIZE
 
   def add(name, t, pos, off, facing, surface, parent, **kw):
     idx = len(rows)
@@ -265,6 +270,7 @@ def build_object_table(spec: TaskSpec, capacity: int):
 
   for fname in spec.fixtures:
     t, cell, z, off, _ = FIXTURES[fname]
+    off = (off[0] * k, off[1] * k)
     x, y = kitchen.cell_center(*cell, cs)
     add(fname, t, (x + off[0], y + off[1], z), (0.0, 0.0), kitchen.facing_into_room(*cell),
         float(kitchen.CELL_SHADE[cell]), NO_PARENT, is_open=fname in spec.open_at_start)
@@ -278,6 +284,7 @@ def build_object_table(spec: TaskSpec, capacity: int):
   for it in spec.items:
     i = len(rows)
     off = it.offset if it.offset is not None else _item_offset(i)
+    off = (off[0] * k, off[1] * k)
     facing = (i * 3) % 4
     if isinstance(it.where, str):
       parent = names[it.where]
@@ -340,7 +347,7 @@ def make_params(task: str, config: EnvConfig, randomize: bool = False,
   the fixed layout from every spawn cell, so that auto-resets need not render.
   """
   spec = get_task(task)
-  table, movable, names = build_object_table(spec, config.num_objects)
+  table, movable, names = build_object_table(spec, config.num_objects, config.cell_size)
   spots = kitchen.SURFACE_SPOTS
   spot_pos, spot_parent, spot_surface = [], [], []
   for cell, host in spots:

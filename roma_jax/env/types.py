@@ -40,7 +40,12 @@ class EnvConfig:
   hfov_deg: float = 90.0
   vfov_deg: float = 90.0
   eye_height: float = 1.5        # metres
-  cell_size: float = 0.5         # metres
+  # AI2-THOR moves 0.25 m per step (its default gridSize), and the paper's 81 spawn
+  # positions are 81 such grid points: a 9x9 floor of 0.25 m cells keeps the paper's
+  # ratio of interaction distance to step size (1.5 m = 6 steps). With 0.5 m cells it
+  # was 3 steps, and random exploration almost never carried an object to its
+  # receptacle (results/investigation/learning.md section 10).
+  cell_size: float = 0.25        # metres
   detect_threshold: float = 0.06  # apparent size (size / distance) needed to be detected
   interact_distance: float = 1.5  # metres, paper App. D.1
   max_steps: int = 500
