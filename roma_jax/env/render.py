@@ -173,7 +173,8 @@ def birdseye(state, params, config: EnvConfig, cell_px: int = 24) -> np.ndarray:
   objs = s.objects
   for i in np.nonzero(np.asarray(objs.alive))[0]:
     x, y = pos[i, 0] * scale, pos[i, 1] * scale
-    half = max(2, int(O.SIZE[objs.obj_type[i]] * scale * 0.35))
+    # Fixtures are one cell each: draw no object wider than its cell.
+    half = max(2, min(int(O.SIZE[objs.obj_type[i]] * scale * 0.35), int(cell_px * 0.45)))
     if objs.parent[i] == -2:
       half = max(2, half // 2)
     y0, y1 = int(max(0, y - half)), int(min(h, y + half))
@@ -187,7 +188,8 @@ def birdseye(state, params, config: EnvConfig, cell_px: int = 24) -> np.ndarray:
   cy, cx = (r + 0.5) * cell_px, (c + 0.5) * cell_px
   yaw = np.deg2rad(90.0 * int(s.yaw))
   fwd = np.array([np.sin(yaw), -np.cos(yaw)])
-  for t in np.linspace(0, 3 * cell_px, 60):
+  reach_px = config.interact_distance / config.cell_size * cell_px  # FOV lines end at reach
+  for t in np.linspace(0, reach_px, 120):
     for side in (-1, 1):
       a = yaw + side * np.deg2rad(config.hfov_deg / 2)
       px, py = cx + t * np.sin(a), cy - t * np.cos(a)
