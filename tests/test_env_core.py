@@ -447,3 +447,25 @@ def test_optimistic_auto_reset():
   assert 1 <= len(starts) <= 2
   with pytest.raises(ValueError, match="divisible"):
     OptimisticAutoResetWrapper(env, num_envs=6, reset_ratio=4)
+
+
+@pytest.mark.parametrize("cell_size", [0.25, 0.4])
+def test_layout_scales_with_the_cell_size(cell_size):
+  """Every object keeps its cell whatever the cell size, and every object but the slice
+  slots (placed a slice's own size, <= 3 cm, from their source) is the 0.5 m layout
+  scaled in x and y, heights unchanged."""
+  ref_size = kitchen.LAYOUT_CELL_SIZE
+  k = cell_size / ref_size
+  for name in tasks.TASK_NAMES:
+    spec = tasks.get_task(name)
+    ref, _, _ = tasks.build_object_table(spec, 40, ref_size)
+    got, _, _ = tasks.build_object_table(spec, 40, cell_size)
+    loose = ref["parent"] == -1
+    whole = ~ref["sliced"]
+    np.testing.assert_allclose(got["base_pos"][loose & whole, :2],
+                               ref["base_pos"][loose & whole, :2] * k, atol=1e-6, err_msg=name)
+    np.testing.assert_allclose(got["offset"][whole], ref["offset"][whole] * k, atol=1e-6,
+                               err_msg=name)
+    np.testing.assert_array_equal(got["base_pos"][:, 2], ref["base_pos"][:, 2])
+    cells = lambda t, cs: np.floor(t["base_pos"][loose, :2] / cs).astype(int)
+    np.testing.assert_array_equal(cells(got, cell_size), cells(ref, ref_size), err_msg=name)

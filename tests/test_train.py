@@ -103,6 +103,8 @@ def test_bad_config_values():
     TINY.replace(learning_rat=1e-3)
   with pytest.raises(ValueError, match=r"oracle_episodes must be in \[0, 1\]"):
     TINY.replace(oracle_episodes=1.5).validate()
+  with pytest.raises(ValueError, match="cell_size must be positive"):
+    TINY.replace(cell_size=0.0).validate()
 
 
 def test_oracle_episodes_act_in_training_only():

@@ -255,8 +255,10 @@ def build_object_table(spec: TaskSpec, capacity: int, cell_size: float = kitchen
   """
   rows: list[dict] = []
   names: dict[str, int] = {}
-  cs = cell_size
-  k = cell_size / kitchen.LAYOUT_CELL_SIZE
+  scale = cell_size / kitchen.LAYOUT_CELL_SIZE
+
+  def scaled(off):
+    return (off[0] * scale, off[1] * scale)
 
   def add(name, t, pos, off, facing, surface, parent, **kw):
     idx = len(rows)
@@ -270,8 +272,8 @@ def build_object_table(spec: TaskSpec, capacity: int, cell_size: float = kitchen
 
   for fname in spec.fixtures:
     t, cell, z, off, _ = FIXTURES[fname]
-    off = (off[0] * k, off[1] * k)
-    x, y = kitchen.cell_center(*cell, cs)
+    off = scaled(off)
+    x, y = kitchen.cell_center(*cell, cell_size)
     add(fname, t, (x + off[0], y + off[1], z), (0.0, 0.0), kitchen.facing_into_room(*cell),
         float(kitchen.CELL_SHADE[cell]), NO_PARENT, is_open=fname in spec.open_at_start)
   for fname in spec.fixtures:
@@ -283,8 +285,7 @@ def build_object_table(spec: TaskSpec, capacity: int, cell_size: float = kitchen
 
   for it in spec.items:
     i = len(rows)
-    off = it.offset if it.offset is not None else _item_offset(i)
-    off = (off[0] * k, off[1] * k)
+    off = scaled(it.offset if it.offset is not None else _item_offset(i))
     facing = (i * 3) % 4
     if isinstance(it.where, str):
       parent = names[it.where]
@@ -293,7 +294,7 @@ def build_object_table(spec: TaskSpec, capacity: int, cell_size: float = kitchen
       spot = kitchen.SPOT_INDEX.get(tuple(it.where))
       host = kitchen.SURFACE_SPOTS[spot][1] if spot is not None else None
       z, shade = _spot_surface(it.where)
-      x, y = kitchen.cell_center(*it.where, cs)
+      x, y = kitchen.cell_center(*it.where, cell_size)
       parent = names[host] if host in names else NO_PARENT
       add(it.name, it.obj_type, (x + off[0], y + off[1], z), off, facing, shade, parent,
           dirty=it.dirty, movable=spot is not None)
@@ -308,7 +309,7 @@ def build_object_table(spec: TaskSpec, capacity: int, cell_size: float = kitchen
       pre = any(it.pre_sliced and names.get(it.name) == src for it in spec.items)
       for k in range(count):
         j = len(rows)
-        dx, dy = _item_offset(j)
+        dx, dy = _item_offset(j)  # 0.3 * this: a slice's own size, not scaled with the cell
         base = rows[src]["base_pos"]
         so = rows[src]["offset"]
         add(None, slice_type, (base[0] + 0.3 * dx, base[1] + 0.3 * dy, base[2]),
