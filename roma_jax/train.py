@@ -63,7 +63,7 @@ class TrainConfig:
   model_negatives: int = 20
   model_beta: float = 1e-3
   max_episode_steps: int = 500
-  cell_size: float = 0.25             # metres per grid cell (EnvConfig.cell_size; 0.5 before)
+  cell_size: float = grid.EnvConfig.cell_size  # metres per grid cell (0.25; 0.5 before)
   # Beyond the paper, a diagnostic (issue 4): the share of training episodes in which the
   # scripted oracle acts instead of the agent. It separates "cannot explore to the reward"
   # from "cannot learn from it". Evaluation never uses the oracle; 0 is the paper's protocol.

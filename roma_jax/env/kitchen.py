@@ -64,7 +64,7 @@ def facing_into_room(r: int, c: int) -> int:
   return 0
 
 
-def cell_center(r: int, c: int, cell_size: float = 0.5) -> tuple[float, float]:
+def cell_center(r: int, c: int, cell_size: float) -> tuple[float, float]:
   return ((c + 0.5) * cell_size, (r + 0.5) * cell_size)
 
 
