@@ -9,7 +9,8 @@ Reads <results_dir>/<task>/<agent>/seed_<k>.csv and writes
                                     steps to --threshold (mean curve), seeds reaching it;
   <results_dir>/<task>/curves.png   mean +- SE and IQM [95% CI] curves (needs matplotlib:
                                     pip install -e ".[plots]"; without it only the tables);
-  <results_dir>/summary.md          one row per task x agent.
+  <results_dir>/summary.md          one row per task x agent, over every task with runs
+                                    (--tasks only limits which task folders are rewritten).
 The statistics are roma_jax.analysis.curves.
 """
 from __future__ import annotations
@@ -24,7 +25,9 @@ from absl import app, flags
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("results_dir", "results", "Where launch.experiment wrote its results.")
-flags.DEFINE_list("tasks", [], "Comma-separated tasks (default: every task folder with runs).")
+flags.DEFINE_list("tasks", [], "Comma-separated tasks whose summary.md and curves.png to "
+                  "rewrite (default: every task folder with runs). The top-level summary.md "
+                  "always lists every task with runs.")
 flags.DEFINE_string("reference_agent", "gt", "The agent whose AUC is 100% (ground truth).")
 flags.DEFINE_float("threshold", 0.9, "Success rate for 'steps to threshold'.")
 
@@ -207,13 +210,15 @@ def main(argv):
                          f"tasks with runs: {', '.join(found) or 'none'}")
   header = _header(reference, threshold)
   all_rows, warned = [], False
-  for task in tasks:
+  for task in found:  # the overall table covers every task, so --tasks=X drops none
     try:
       stats = task_stats(results_dir, task, reference, threshold)
     except (ValueError, FileNotFoundError) as e:
       sys.exit(f"launch.aggregate: {e}")
     rows = [_row(s) for s in stats]
     all_rows += [[task] + r for r in rows]
+    if task not in tasks:
+      continue
     task_dir = os.path.join(results_dir, task)
     plotted = plot_task(os.path.join(task_dir, "curves.png"), task, stats, threshold)
     if not plotted and not warned:
@@ -236,7 +241,7 @@ def main(argv):
         f"% of {reference} AUC compares both agents over the evaluation points they share "
         "(same x range).", "", _table(["task"] + header, all_rows)]
   _write(os.path.join(results_dir, "summary.md"), "\n".join(md) + "\n")
-  print(f"summary of {len(tasks)} task(s) -> {os.path.join(results_dir, 'summary.md')}")
+  print(f"summary of {len(found)} task(s) -> {os.path.join(results_dir, 'summary.md')}")
 
 
 if __name__ == "__main__":

@@ -197,11 +197,14 @@ def test_aggregate_writes_summaries(synthetic_results, capsys):
   overall = _table_rows(synthetic_results / "summary.md")
   assert set(overall) == {(t, a) for t, a in _SYNTHETIC}
   assert overall[("toast_bread", "roma")][6] == "66.7%"
-  # Only the tasks asked for; a task without runs is an error naming the ones found.
+  # --tasks rewrites only those task folders, but the overall table keeps every task;
+  # a task without runs is an error naming the ones found.
   os.remove(synthetic_results / "summary.md")
+  os.remove(synthetic_results / "toast_bread" / "summary.md")
   _run_aggregate(results_dir=str(synthetic_results), tasks=["fill_cup"])
-  assert set(_table_rows(synthetic_results / "summary.md")) == {
-      ("fill_cup", "gt"), ("fill_cup", "roma")}
+  assert set(_table_rows(synthetic_results / "summary.md")) == {(t, a) for t, a in _SYNTHETIC}
+  assert (synthetic_results / "fill_cup" / "summary.md").exists()
+  assert not (synthetic_results / "toast_bread" / "summary.md").exists()
   from absl import app
   with pytest.raises(app.UsageError, match="fill_cup, toast_bread"):
     _run_aggregate(results_dir=str(synthetic_results), tasks=["make_salad"])
