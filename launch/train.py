@@ -52,11 +52,14 @@ flags.DEFINE_float("cell_size", None, "Grid cell size in metres (default 0.25, A
                    "step; 0.5 reproduces the first Grid Kitchen layout).")
 flags.DEFINE_float("oracle_episodes", None, "Diagnostic beyond the paper: share of training "
                    "episodes the scripted oracle acts in (evaluation never uses it).")
+flags.DEFINE_float("q_init", None, "Beyond the paper: initial value of every Q-value (the "
+                   "Q heads' output bias; default 0). -4 = -0.04 / (1 - gamma) starts "
+                   "failed self-loop actions at their fixed point.")
 
 _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
               "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
-              "model_clip", "max_episode_steps", "cell_size", "oracle_episodes")
+              "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init")
 
 
 def config_from_flags():

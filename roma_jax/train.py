@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any, Optional
 
 import chex
@@ -68,6 +69,12 @@ class TrainConfig:
   # scripted oracle acts instead of the agent. It separates "cannot explore to the reward"
   # from "cannot learn from it". Evaluation never uses the oracle; 0 is the paper's protocol.
   oracle_episodes: float = 0.0
+  # Beyond the paper, which does not say how Q is initialised: the starting value of every
+  # Q-value (the output biases of f_int and f_nav; 0 is flax's default). With the step
+  # penalty, a failed interaction that leaves the state unchanged is worth
+  # -0.04 / (1 - gamma) = -4 when repeated; from 0, such self-loops start far above that
+  # fixed point and become greedy traps (results/investigation/learning.md, sec. 12).
+  q_init: float = 0.0
 
   @property
   def samples_per_step(self) -> int:
@@ -98,6 +105,8 @@ class TrainConfig:
                        f"({self.samples_per_step})")
     if not self.cell_size > 0.0:
       raise ValueError(f"cell_size must be positive (metres), got {self.cell_size}")
+    if not math.isfinite(self.q_init):
+      raise ValueError(f"q_init must be a finite number, got {self.q_init}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -226,7 +235,7 @@ def make_train(config: TrainConfig):
                               randomize=config.randomize_layout,
                               max_steps=config.max_episode_steps, cell_size=config.cell_size)
   wrapper = NextStepAutoReset(env)
-  network = networks.make_network(config.agent, config.preset)
+  network = networks.make_network(config.agent, config.preset, q_bias_init=config.q_init)
   optimizer = make_optimizer(config)
   n = config.num_envs
   fields = replay_fields(config.agent)

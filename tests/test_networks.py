@@ -241,3 +241,22 @@ def test_make_network_rejects_unknown_names():
     make_network("roma", obj_width=3)
   net = make_network("rodqn", obj_dim=32, q_layers=1, num_interactions=8)
   assert net.config.obj_dim == 32 and net.config.q_layers == 1
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_q_bias_init_shifts_every_initial_q_value(agent):
+  # Same key, same kernels: only the output biases of f_int and f_nav differ, so every
+  # valid Q-value moves by exactly q_bias_init and padded slots stay -inf.
+  obs = random_obs(4, [2, 9, 20])
+  base, shifted = make_network(agent), make_network(agent, q_bias_init=-4.0)
+  p0, p1 = fast_init(base, obs), fast_init(shifted, obs)
+  leaves0, leaves1 = jax.tree.leaves_with_path(p0), jax.tree.leaves_with_path(p1)
+  changed = [jax.tree_util.keystr(k) for (k, a), (_, b) in zip(leaves0, leaves1)
+             if not np.array_equal(a, b)]
+  assert len(changed) == 2 and all("bias" in c for c in changed), changed
+  assert any("f_int" in c for c in changed) and any("f_nav" in c for c in changed)
+  q0 = np.asarray(jax.jit(base.apply)(p0, obs).q)
+  q1 = np.asarray(jax.jit(shifted.apply)(p1, obs).q)
+  valid = np.isfinite(q0)
+  assert np.array_equal(valid, np.isfinite(q1)) and not valid.all()
+  np.testing.assert_allclose(q1[valid] - q0[valid], -4.0, atol=1e-5)

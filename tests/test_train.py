@@ -105,6 +105,8 @@ def test_bad_config_values():
     TINY.replace(oracle_episodes=1.5).validate()
   with pytest.raises(ValueError, match="cell_size must be positive"):
     TINY.replace(cell_size=0.0).validate()
+  with pytest.raises(ValueError, match="q_init must be a finite number"):
+    TINY.replace(q_init=float("nan")).validate()
 
 
 def test_oracle_episodes_act_in_training_only():

@@ -52,6 +52,9 @@ class NetworkConfig:
   gt_embed: int = 16           # embedding width of the categorical gt features
   gt_num_types: int = 32       # object categories
   gt_max_instances: int = 64   # instance ids 0..63 (containing object: -2..63)
+  # Beyond the paper, which is silent on it: the initial bias of the Q heads' output
+  # layers, i.e. every Q-value's starting point. 0 is flax's default.
+  q_bias_init: float = 0.0
 
   def __post_init__(self):
     # Lists (e.g. from a CLI or JSON) become tuples so the config stays hashable.
@@ -158,11 +161,15 @@ class MLP(nn.Module):
   """Dense layers with Leaky ReLU between them; `activate_last` also after the last."""
   widths: Sequence[int]
   activate_last: bool = False
+  last_bias_init: float = 0.0  # constant bias of the last layer at initialisation
 
   @nn.compact
   def __call__(self, x):
     for i, width in enumerate(self.widths):
-      x = nn.Dense(width)(x)
+      last = i == len(self.widths) - 1
+      bias_init = (nn.initializers.constant(self.last_bias_init) if last
+                   else nn.initializers.zeros_init())
+      x = nn.Dense(width, bias_init=bias_init)(x)
       if i < len(self.widths) - 1 or self.activate_last:
         x = nn.leaky_relu(x)
     return x
@@ -228,8 +235,8 @@ class RelationalObjectDQN(nn.Module):
     self.context_keys = nn.Dense(c.key_dim, use_bias=False)    # W_2^k
     self.context_queries = nn.Dense(c.key_dim, use_bias=False)  # W_2^q
     hidden = (c.q_hidden,) * c.q_layers
-    self.f_int = MLP(hidden + (self.num_interactions,))
-    self.f_nav = MLP(hidden + (self.num_nav,))
+    self.f_int = MLP(hidden + (self.num_interactions,), last_bias_init=c.q_bias_init)
+    self.f_nav = MLP(hidden + (self.num_nav,), last_bias_init=c.q_bias_init)
     # Object model (eqs. 7-8).
     self.action_object = nn.Dense(c.action_dim, use_bias=False)       # W^o
     self.action_interaction = nn.Dense(c.action_dim, use_bias=False)  # W^b
