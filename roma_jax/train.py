@@ -73,7 +73,8 @@ class TrainConfig:
   # Q-value (the output biases of f_int and f_nav; 0 is flax's default). With the step
   # penalty, a failed interaction that leaves the state unchanged is worth
   # -0.04 / (1 - gamma) = -4 when repeated; from 0, such self-loops start far above that
-  # fixed point and become greedy traps (results/investigation/learning.md, sec. 12).
+  # fixed point and become greedy traps. -4 did not help gt on cook_potato
+  # (results/investigation/learning.md, sec. 12).
   q_init: float = 0.0
 
   @property

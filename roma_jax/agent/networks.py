@@ -170,7 +170,7 @@ class MLP(nn.Module):
       bias_init = (nn.initializers.constant(self.last_bias_init) if last
                    else nn.initializers.zeros_init())
       x = nn.Dense(width, bias_init=bias_init)(x)
-      if i < len(self.widths) - 1 or self.activate_last:
+      if not last or self.activate_last:
         x = nn.leaky_relu(x)
     return x
 
