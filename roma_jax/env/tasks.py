@@ -247,7 +247,7 @@ def _item_offset(i: int) -> tuple[float, float]:
   return (((i * 7) % 5 - 2) * 0.05, ((i * 3) % 5 - 2) * 0.05)
 
 
-def build_object_table(spec: TaskSpec, capacity: int, cell_size: float = kitchen.LAYOUT_CELL_SIZE):
+def build_object_table(spec: TaskSpec, capacity: int, cell_size: float):
   """Returns (ObjectTable as NumPy arrays, movable mask, names -> index).
 
   Offsets inside a cell are written for kitchen.LAYOUT_CELL_SIZE and scale with cell_size,
@@ -390,4 +390,5 @@ def _reset_cache_fn(config: EnvConfig):
 
 def object_names(task: str, capacity: int = 40) -> dict[str, int]:
   """Name -> object-table index of a task's named objects (for tests and analysis)."""
-  return build_object_table(get_task(task), capacity)[2]
+  # The names and their order do not depend on the cell size.
+  return build_object_table(get_task(task), capacity, kitchen.LAYOUT_CELL_SIZE)[2]
