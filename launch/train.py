@@ -55,11 +55,14 @@ flags.DEFINE_float("oracle_episodes", None, "Diagnostic beyond the paper: share 
 flags.DEFINE_float("q_init", None, "Beyond the paper: initial value of every Q-value (the "
                    "Q heads' output bias; default 0). -4 = -0.04 / (1 - gamma) starts "
                    "failed self-loop actions at their fixed point.")
+flags.DEFINE_integer("n_step", None, "Beyond the paper (eq. 1 is one-step): rewards summed "
+                     "in the Double DQN target before it bootstraps (default 1).")
 
 _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
               "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
-              "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init")
+              "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init",
+              "n_step")
 
 
 def config_from_flags():

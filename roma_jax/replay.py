@@ -21,14 +21,16 @@ The training loop, per env step (batched over environments):
     buffer = replay_add(buffer, obs, action, ts.reward, ts.terminated, ts.truncated,
                         is_reset)
 
-or collects T steps with `lax.scan` and calls `replay_add_sequence` once. Jit the
+or collects T steps with `lax.scan` and calls `replay_add_sequence` once. n-step return
+targets (`replay_sample(..., n_step=n, gamma=g)`) are read from the same rings at
+sampling time, so they cost no extra storage. Jit the
 functions that take a buffer with `donate_argnums=0` (or carry the buffer through one
 jitted train step) so the multi-hundred-MB frame arrays are updated in place.
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple, Sequence
+from typing import NamedTuple, Optional, Sequence
 
 import chex
 import jax
@@ -81,6 +83,20 @@ class Transition:
   truncated: jax.Array      # bool [B]
   next_obs: Observation     # leaves [B, ...]
   weight: jax.Array         # float32 [B]: 1 for a real sample, 0 for a filler
+  multi_step: Optional["MultiStepTarget"] = None  # only when sampled with n_step > 1
+
+
+@struct.dataclass
+class MultiStepTarget:
+  """What an n-step return target needs for transition t (beyond the paper's eq. 1,
+  which is one-step): L = steps used, 1..n. The window stops early at the episode's end
+  (a done step is the last one used) and at the newest frame (its successor is not
+  written yet), so L < n there."""
+  reward: jax.Array         # float32 [B]: sum_{j<L} gamma^j r_{t+j}
+  discount: jax.Array       # float32 [B]: gamma^L
+  terminated: jax.Array     # bool [B]: the episode terminated at step t+L-1 (no bootstrap)
+  steps: jax.Array          # int32 [B]: L
+  obs: Observation          # leaves [B, ...]: s_{t+L}, the observation bootstrapped from
 
 
 class ObservationBytes(NamedTuple):
@@ -234,10 +250,51 @@ def replay_gather(buffer: ReplayBuffer, env_idx, slot_idx, weight) -> Transition
                     weight=weight)
 
 
-def replay_sample(buffer: ReplayBuffer, key, batch_size: int) -> Transition:
+def replay_multi_step(buffer: ReplayBuffer, env_idx, slot_idx, n_step: int,
+                      gamma: float) -> MultiStepTarget:
+  """n-step targets of the transitions starting at the given (sampleable) frames.
+
+  Step t+j (j >= 1) is used only if step t+j-1 was not a done step (terminated or
+  truncated), frame t+j is valid and its successor is written. The frames read are newer
+  than frame t, so they are still held whenever frame t is. `n_step` is static."""
+  if n_step < 1:
+    raise ValueError(f"n_step must be >= 1, got {n_step}")
+  age = (buffer.write_pos - 1 - slot_idx) % buffer.length   # 0 = newest frame
+  alive = jnp.ones(jnp.shape(slot_idx), bool)
+  total = jnp.zeros(jnp.shape(slot_idx), jnp.float32)
+  steps = jnp.zeros(jnp.shape(slot_idx), jnp.int32)
+  terminated = jnp.zeros(jnp.shape(slot_idx), bool)
+  for j in range(n_step):  # static and short: unrolled
+    idx = (slot_idx + j) % buffer.length
+    if j > 0:
+      alive = (alive & ~done & buffer.valid[env_idx, idx] & (age - j >= 1))
+    reward = buffer.reward[env_idx, idx]
+    total = total + jnp.where(alive, gamma ** j * reward, 0.0)
+    steps = steps + alive.astype(jnp.int32)
+    terminated = jnp.where(alive, buffer.terminated[env_idx, idx], terminated)
+    done = buffer.terminated[env_idx, idx] | buffer.truncated[env_idx, idx]
+  bootstrap_idx = (slot_idx + steps) % buffer.length
+  return MultiStepTarget(
+      reward=total, discount=(gamma ** steps.astype(jnp.float32)).astype(jnp.float32),
+      terminated=terminated, steps=steps,
+      obs=jax.tree.map(lambda x: x[env_idx, bootstrap_idx], buffer.frames))
+
+
+def replay_sample(buffer: ReplayBuffer, key, batch_size: int, n_step: int = 1,
+                  gamma: Optional[float] = None) -> Transition:
   """Uniform batch of sampleable transitions (see `replay_sample_indices` for weights).
-  `batch_size` is static: jit with `static_argnames="batch_size"`."""
-  return replay_gather(buffer, *replay_sample_indices(buffer, key, batch_size))
+  With `n_step` > 1 the batch also carries `multi_step` (needs `gamma`).
+  `batch_size` and `n_step` are static: jit with `static_argnames`."""
+  if n_step < 1:
+    raise ValueError(f"n_step must be >= 1, got {n_step}")
+  indices = replay_sample_indices(buffer, key, batch_size)
+  batch = replay_gather(buffer, *indices)
+  if n_step == 1:
+    return batch
+  if gamma is None:
+    raise ValueError("replay_sample with n_step > 1 needs gamma")
+  return batch.replace(multi_step=replay_multi_step(buffer, indices[0], indices[1],
+                                                    n_step, gamma))
 
 
 def replay_bytes_per_transition(buffer: ReplayBuffer) -> float:

@@ -76,6 +76,11 @@ class TrainConfig:
   # fixed point and become greedy traps. -4 did not help gt on cook_potato
   # (results/investigation/learning.md, sec. 12).
   q_init: float = 0.0
+  # Beyond the paper, whose eq. 1 is one-step: the DQN target sums n rewards before it
+  # bootstraps, y = sum_{j<n} gamma^j r_{t+j} + gamma^n Q_old(s_{t+n}, argmax Q(s_{t+n})),
+  # stopping early at episode ends. It carries a sparse reward n steps back per target
+  # update (Rainbow uses 3). 1 is the paper's target; the object model always uses s_{t+1}.
+  n_step: int = 1
 
   @property
   def samples_per_step(self) -> int:
@@ -95,7 +100,7 @@ class TrainConfig:
     if self.preset not in grid.PRESETS:
       raise ValueError(f"Unknown preset {self.preset!r}; valid presets: {sorted(grid.PRESETS)}")
     for name in ("num_envs", "collect_steps", "total_steps", "updates_per_collect",
-                 "batch_size", "replay_capacity", "eval_every", "eval_frames"):
+                 "batch_size", "n_step", "replay_capacity", "eval_every", "eval_frames"):
       if getattr(self, name) <= 0:
         raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
     if self.eval_every % self.samples_per_step:
@@ -191,10 +196,18 @@ def make_gradient_step(config: TrainConfig, network, optimizer):
   def loss_fn(params, target_params, batch: rb.Transition, key):
     out = network.apply(params, batch.obs)
     out_next = network.apply(params, batch.next_obs)          # Double-Q argmax and z_{t+1}
-    out_target = network.apply(target_params, batch.next_obs)
-    dqn_loss, _ = objectives.double_dqn_loss(
-        out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
-        config.gamma, weights=batch.weight)
+    if config.n_step == 1:                                    # eq. 1
+      out_target = network.apply(target_params, batch.next_obs)
+      dqn_loss, _ = objectives.double_dqn_loss(
+          out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
+          config.gamma, weights=batch.weight)
+    else:  # n-step Double DQN: the same target, bootstrapped from s_{t+L}
+      target = batch.multi_step
+      out_boot = network.apply(params, target.obs)
+      out_boot_target = network.apply(target_params, target.obs)
+      dqn_loss, _ = objectives.double_dqn_loss(
+          out.q, out_boot.q, out_boot_target.q, batch.action, target.reward,
+          target.terminated, target.discount, weights=batch.weight)
     q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
     metrics = dict(dqn_loss=dqn_loss, q_mean=jnp.sum(q_taken * batch.weight)
                    / jnp.maximum(jnp.sum(batch.weight), 1.0))
@@ -324,7 +337,8 @@ def make_train(config: TrainConfig):
   def update(buffer: rb.ReplayBuffer, learner, _):
     params, target_params, opt_state, key = learner
     key, k_sample, k_loss = jax.random.split(key, 3)
-    batch = rb.replay_sample(buffer, k_sample, config.batch_size)
+    batch = rb.replay_sample(buffer, k_sample, config.batch_size, n_step=config.n_step,
+                             gamma=config.gamma)
     params, target_params, opt_state, metrics = gradient_step(params, target_params, opt_state,
                                                               batch, k_loss)
     return (params, target_params, opt_state, key), metrics

@@ -275,3 +275,18 @@ def test_double_dqn_weights_mask_samples():
   assert not np.asarray(grad_q[2:]).any()
   empty, _, _ = dqn(q, q_no, q_nt, actions, rewards, terminated, jnp.zeros(4))
   assert float(empty) == 0.0
+
+
+def test_double_dqn_loss_takes_per_sample_discounts():
+  # n-step targets pass gamma^L per sample: y = R + gamma^L (1 - terminated) Q_old(s', a*).
+  q = jnp.array([[1.0, 2.0], [0.5, -1.0], [0.0, 3.0]])
+  q_next_online = jnp.array([[0.0, 1.0], [2.0, 1.0], [1.0, 0.0]])
+  q_next_target = jnp.array([[5.0, 4.0], [3.0, 6.0], [7.0, 8.0]])
+  actions = jnp.array([1, 0, 1])
+  rewards = jnp.array([0.5, -0.1, 1.0])
+  terminated = jnp.array([False, False, True])
+  discount = jnp.array([0.9, 0.81, 0.729])
+  _, aux = double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminated,
+                           discount)
+  np.testing.assert_allclose(aux["target"], [0.5 + 0.9 * 4.0, -0.1 + 0.81 * 3.0, 1.0],
+                             rtol=1e-6)

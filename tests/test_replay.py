@@ -271,6 +271,73 @@ def test_vmap_over_seeds_matches_unbatched():
                                 sample(one, keys[i], batch_size=BATCH))
 
 
+# ------------------------------------------------------------------ n-step targets
+def reference_multi_step(reward, terminated, truncated, is_reset, t, n, gamma, total):
+  """Walks forward from step t of one env (arrays indexed by global step): the window
+  stops after a done step, at a reset step and at the newest frame (no successor)."""
+  ret, steps, term = 0.0, 0, False
+  for j in range(n):
+    s = t + j
+    if j > 0 and (terminated[s - 1] or truncated[s - 1] or is_reset[s] or s > total - 2):
+      break
+    ret += gamma ** j * reward[s]
+    steps += 1
+    term = bool(terminated[s])
+  return ret, gamma ** steps, term, steps
+
+
+def every_sampleable(buffer):
+  env_idx, slot_idx = np.nonzero(np.asarray(replay.sampleable_mask(buffer)))
+  return jnp.asarray(env_idx, jnp.int32), jnp.asarray(slot_idx, jnp.int32)
+
+
+multi_step = jax.jit(replay.replay_multi_step, static_argnames=("n_step", "gamma"))
+
+
+@pytest.mark.parametrize("n_step", [1, 3, 6])
+def test_multi_step_targets_match_a_reference_walk(n_step):
+  gamma = 0.9
+  buffer, total = fill((5, 5, 3))  # wrapped; the windows cross the ring's seam
+  env_idx, slot_idx = every_sampleable(buffer)
+  target = jax.device_get(multi_step(buffer, env_idx, slot_idx, n_step=n_step, gamma=gamma))
+  steps_held = step_of_slot(buffer, total)
+  all_steps = np.arange(total + n_step)
+  for i, (e, slot) in enumerate(zip(np.asarray(env_idx), np.asarray(slot_idx))):
+    t = steps_held[slot]
+    ret, discount, term, steps = reference_multi_step(
+        expected_reward(e, all_steps), expected_terminated(e, all_steps),
+        expected_truncated(e, all_steps), is_reset_step(e, all_steps), t, n_step, gamma, total)
+    np.testing.assert_allclose(target.reward[i], ret, rtol=1e-6)
+    np.testing.assert_allclose(target.discount[i], discount, rtol=1e-6)
+    assert target.terminated[i] == term and target.steps[i] == steps
+    assert target.obs.loc[i, 1] == t + steps  # s_{t+L}
+  if n_step == 1:  # the one-step target is eq. 1's: r_t, gamma, s_{t+1}
+    batch = jax.device_get(gather(buffer, env_idx, slot_idx, jnp.ones(env_idx.shape)))
+    np.testing.assert_array_equal(target.reward, batch.reward)
+    np.testing.assert_array_equal(target.terminated, batch.terminated)
+    np.testing.assert_allclose(target.discount, gamma)
+    chex.assert_trees_all_equal(target.obs, batch.next_obs)
+  else:
+    assert (target.steps > 1).any() and (target.steps < n_step).any()
+
+
+def test_sample_with_n_step_carries_the_targets_of_its_transitions():
+  buffer, _ = fill((5, 5, 3))
+  draw = jax.jit(replay.replay_sample, static_argnames=("batch_size", "n_step", "gamma"))
+  key = jax.random.key(8)
+  one = draw(buffer, key, batch_size=BATCH)
+  three = draw(buffer, key, batch_size=BATCH, n_step=3, gamma=0.9)
+  assert one.multi_step is None
+  chex.assert_trees_all_equal(three.replace(multi_step=None), one)  # same transitions
+  env_idx, slot_idx, _ = sample_indices(buffer, key, batch_size=BATCH)
+  chex.assert_trees_all_equal(three.multi_step,
+                              multi_step(buffer, env_idx, slot_idx, n_step=3, gamma=0.9))
+  with pytest.raises(ValueError, match="needs gamma"):
+    replay.replay_sample(buffer, key, BATCH, n_step=3)
+  with pytest.raises(ValueError, match="n_step must be >= 1"):
+    replay.replay_sample(buffer, key, BATCH, n_step=0, gamma=0.9)
+
+
 # ------------------------------------------------------------------ real environment
 NUM_ENVS, NUM_STEPS, CAPACITY, CHUNK = 3, 64, 3 * 40, 24  # ring of 41 frames wraps
 MAX_STEPS = 20
@@ -382,6 +449,32 @@ def test_terminal_transitions_end_on_the_true_final_observation():
           if not record["is_reset"][step, env]}
   assert set(zip(e.ravel().tolist(), t.ravel().tolist())) == held
   assert int(replay.replay_num_transitions(buffer)) == len(held)
+
+
+def test_multi_step_targets_stop_at_episode_ends_in_a_real_env():
+  # Oracle successes (terminated) and time-outs (truncated) in the window: the target sums
+  # the rewards up to the done step and bootstraps from, or stops at, its true final
+  # observation, never the next episode's.
+  record, buffer = collect()
+  n_step, gamma = 5, 0.99
+  env_idx, slot_idx = every_sampleable(buffer)
+  target = jax.device_get(multi_step(buffer, env_idx, slot_idx, n_step=n_step, gamma=gamma))
+  e, t = np.asarray(env_idx), step_of_slot(buffer, NUM_STEPS)[np.asarray(slot_idx)]
+  for i in range(len(e)):
+    ret, discount, term, steps = reference_multi_step(
+        record["reward"][:, e[i]], record["terminated"][:, e[i]], record["truncated"][:, e[i]],
+        record["is_reset"][:, e[i]], t[i], n_step, gamma, NUM_STEPS)
+    np.testing.assert_allclose(target.reward[i], ret, rtol=1e-5)
+    np.testing.assert_allclose(target.discount[i], discount, rtol=1e-6)
+    assert target.terminated[i] == term and target.steps[i] == steps
+    last = t[i] + steps - 1
+    for f in REAL_FIELDS:
+      np.testing.assert_array_equal(getattr(target.obs, f)[i],
+                                    getattr(record["next_obs"], f)[last, e[i]], f)
+  # Both kinds of episode end fall inside some window before its last step.
+  assert target.terminated.any() and (target.reward > 0.5).any()
+  ends_early = target.steps < n_step
+  assert (ends_early & target.terminated).any() and (ends_early & ~target.terminated).any()
 
 
 # ------------------------------------------------------------------ memory

@@ -49,6 +49,23 @@ def test_train_step_compiles_once_and_counts(trainer):
   np.testing.assert_allclose(float(metrics["epsilon"]), expected, rtol=1e-6)
 
 
+def test_n_step_targets_change_the_updates_only(trainer):
+  # Same key, n_step 3 against 1: collection in the first step is the same (same initial
+  # params), the updates differ, and the roma train step (object model on s_{t+1}, DQN on
+  # s_{t+L}) compiles once with finite losses.
+  three = train.make_train(TINY.replace(n_step=3))
+  step = jax.jit(chex.assert_max_traces(three.train_step, n=1))
+  state = jax.jit(three.init)(jax.random.key(0))
+  for _ in range(2):
+    state, metrics = step(state)
+  assert np.isfinite(float(metrics["dqn_loss"])) and np.isfinite(float(metrics["model_loss"]))
+  one, _ = jax.jit(trainer.train_step)(jax.jit(trainer.init)(jax.random.key(0)))
+  first, _ = jax.jit(three.train_step)(jax.jit(three.init)(jax.random.key(0)))
+  np.testing.assert_array_equal(np.asarray(first.buffer.action), np.asarray(one.buffer.action))
+  differ = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), first.params, one.params)
+  assert any(jax.tree.leaves(differ))
+
+
 def test_seeds_diverge_and_match_single_runs(trainer, vmapped):
   init_v, step_v = vmapped
   state = init_v(_seeds(0, 1))
@@ -107,6 +124,8 @@ def test_bad_config_values():
     TINY.replace(cell_size=0.0).validate()
   with pytest.raises(ValueError, match="q_init must be a finite number"):
     TINY.replace(q_init=float("nan")).validate()
+  with pytest.raises(ValueError, match="n_step must be positive"):
+    TINY.replace(n_step=0).validate()
 
 
 def test_oracle_episodes_act_in_training_only():

@@ -17,7 +17,8 @@ def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminate
   """Double DQN squared TD error (eq. 1) -> (loss, aux).
 
   q, q_next_online, q_next_target [B, A] (padded actions -inf); actions int [B];
-  rewards, terminated [B]; weights [B] optional valid-sample mask.
+  rewards, terminated [B]; weights [B] optional valid-sample mask. gamma is a scalar, or
+  [B] per-sample discounts (gamma^L for n-step targets, where `rewards` are the n-step sums).
   y = r + gamma * (1 - terminated) * Q_old(s', argmax_a Q(s', a)): the online network
   picks a', the target network values it; truncation bootstraps (only `terminated`
   cuts it). loss = sum(w * (y - Q(s, a))^2) / max(sum(w), 1).
