@@ -291,8 +291,8 @@ def plan_job(task, agent, config, seeds, results_dir, runs_dir) -> tuple[Job, li
     if logdir != exact and not set(job.pending) <= set(run_seeds):
       continue
     problem = None
-    # Strict (no defaults): run_training's resume check compares the saved config exactly.
-    diff = _diff(saved, wanted, ignore=("total_steps",))
+    # As in run_training's resume check: a field added since the run counts as its default.
+    diff = _diff(saved, wanted, ignore=("total_steps",), defaults=defaults)
     if diff:
       problem = f"a different config ({_describe_diff(saved, wanted, diff)})"
     elif saved["total_steps"] > config.total_steps:

@@ -108,8 +108,11 @@ def run_training(config, seeds: Sequence[int], logdir: str, *, resume: bool = Fa
     with open(config_path) as f:
       saved = json.load(f)
     # A resumed run may be extended (another --total_steps); everything else must match.
-    comparable = lambda info: {**info, "config": {k: v for k, v in info["config"].items()
-                                                  if k != "total_steps"}}
+    # A TrainConfig field added after the run was saved counts as its default value: new
+    # fields default to the behaviour the code had before them.
+    defaults = json.loads(json.dumps(dataclasses.asdict(train.TrainConfig())))
+    comparable = lambda info: {**info, "config": {
+        k: v for k, v in {**defaults, **info["config"]}.items() if k != "total_steps"}}
     if comparable(saved) != comparable(json.loads(json.dumps(run_info))):
       raise RunSetupError(f"--resume: the flags differ from the run in {logdir} "
                           f"(saved {config_path}); rerun with the same flags")

@@ -133,6 +133,14 @@ def test_unfinished_run_resumes_from_checkpoint(sweep, tmp_path):
   root = tmp_path / "copy"
   shutil.copytree(sweep[0], root)
   before = _rows(_results(root, 0)[0])
+  # As if the run predated TrainConfig.n_step: a field added since counts as its default,
+  # both in the seed files and in the run dir's checkpoint config.
+  saved = [os.path.join(root, "runs", "make_coffee_nt", "gt", "seeds_0-1", "config.json"),
+           *(_results(root, seed)[1] for seed in (0, 1))]
+  for path in saved:
+    info = json.load(open(path))
+    del info["config"]["n_step"]
+    json.dump(info, open(path, "w"))
   out = _experiment(root, total_steps=96)
   assert out.returncode == 0, out.stderr[-3000:]
   assert "resumed from" in out.stdout and "at 64 env steps" in out.stdout
