@@ -41,8 +41,10 @@ def make_update(trainer: train.Trainer):
   """update(params, target_params, opt_state, batch: rb.Transition, key)
   -> (params, target_params, opt_state, metrics): ONE gradient step, the very function
   roma_jax.train's update scan calls (the replay sample is an input instead of drawn
-  inside)."""
-  return trainer.gradient_step
+  inside), less its per-sample TD errors (they only feed prioritized replay)."""
+  def update(params, target_params, opt_state, batch, key):
+    return trainer.gradient_step(params, target_params, opt_state, batch, key)[:4]
+  return update
 
 
 def _max_abs(a, b) -> float:

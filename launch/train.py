@@ -57,12 +57,18 @@ flags.DEFINE_float("q_init", None, "Beyond the paper: initial value of every Q-v
                    "failed self-loop actions at their fixed point.")
 flags.DEFINE_integer("n_step", None, "Beyond the paper (eq. 1 is one-step): rewards summed "
                      "in the Double DQN target before it bootstraps (default 1).")
+flags.DEFINE_bool("prioritized_replay", None, "Beyond the paper (uniform replay): "
+                  "proportional prioritized replay (Schaul et al. 2016).")
+flags.DEFINE_float("priority_exponent", None, "Prioritized replay: alpha in "
+                   "P(i) ~ (|delta_i| + 1e-6)^alpha (default 0.6).")
+flags.DEFINE_float("importance_exponent_start", None, "Prioritized replay: the "
+                   "importance-sampling exponent at the start, annealed to 1 (default 0.4).")
 
 _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
               "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
               "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init",
-              "n_step")
+              "n_step", "prioritized_replay", "priority_exponent", "importance_exponent_start")
 
 
 def config_from_flags():

@@ -41,11 +41,19 @@ def restore(path: str, template):
 
 def _fill_absent_fields(raw, target):
   # A field added later with the value None (an optional feature that is off, e.g.
-  # TrainState.oracle) is absent from older checkpoints: those still restore.
-  if isinstance(raw, dict):
-    for name, value in serialization.to_state_dict(target).items():
-      if value is None and name not in raw:
-        raw[name] = None
+  # TrainState.oracle or ReplayBuffer.priority) is absent from older checkpoints, at any
+  # depth: those still restore.
+  return _fill(raw, serialization.to_state_dict(target))
+
+
+def _fill(raw, wanted):
+  if isinstance(raw, dict) and isinstance(wanted, dict):
+    for name, value in wanted.items():
+      if name not in raw:
+        if value is None:
+          raw[name] = None
+      else:
+        raw[name] = _fill(raw[name], value)
   return raw
 
 

@@ -59,6 +59,11 @@ class ReplayBuffer:
   valid: jax.Array          # bool: the transition starting at this frame is not a reset step
   write_pos: jax.Array      # int32 scalar: ring slot the next frame goes to (all envs alike)
   num_frames: jax.Array     # int32 scalar: frames held per env (saturates at length)
+  # Prioritized replay only (`replay_init(..., prioritized=True)`), else None: the
+  # sampling weight p_i = (|delta_i| + eps)^alpha of each transition, and the largest p
+  # so far, which new transitions get so that each is replayed soon after it arrives.
+  priority: Optional[jax.Array] = None      # float32 [num_envs, length]
+  max_priority: Optional[jax.Array] = None  # float32 scalar
 
   @property
   def num_envs(self) -> int:
@@ -132,9 +137,11 @@ def _nbytes(x) -> int:
 
 
 def replay_init(example_obs: Observation, num_envs: int, capacity: int,
-                fields: Sequence[str] = PIXEL_AGENT_FIELDS) -> ReplayBuffer:
+                fields: Sequence[str] = PIXEL_AGENT_FIELDS,
+                prioritized: bool = False) -> ReplayBuffer:
   """Empty buffer. `example_obs` is ONE env's observation (arrays or ShapeDtypeStructs,
-  e.g. `env.observation_shapes(params)`); `capacity` counts transitions over all envs."""
+  e.g. `env.observation_shapes(params)`); `capacity` counts transitions over all envs.
+  `prioritized` adds the priorities of `replay_sample_prioritized`."""
   fields = _check_fields(example_obs, fields)
   if capacity < num_envs:
     raise ValueError(f"capacity={capacity} must be >= num_envs={num_envs}")
@@ -147,7 +154,9 @@ def replay_init(example_obs: Observation, num_envs: int, capacity: int,
   return ReplayBuffer(frames=frames, action=jnp.zeros(lead, jnp.int32),
                       reward=jnp.zeros(lead, jnp.float32), terminated=jnp.zeros(lead, bool),
                       truncated=jnp.zeros(lead, bool), valid=jnp.zeros(lead, bool),
-                      write_pos=jnp.int32(0), num_frames=jnp.int32(0))
+                      write_pos=jnp.int32(0), num_frames=jnp.int32(0),
+                      priority=jnp.zeros(lead, jnp.float32) if prioritized else None,
+                      max_priority=jnp.float32(1.0) if prioritized else None)
 
 
 def replay_add(buffer: ReplayBuffer, obs_batch: Observation, action, reward, terminated,
@@ -172,6 +181,8 @@ def replay_add_sequence(buffer: ReplayBuffer, obs: Observation, action, reward, 
                   terminated=jnp.asarray(terminated, bool),
                   truncated=jnp.asarray(truncated, bool),
                   valid=~jnp.asarray(is_reset, bool))
+  if buffer.priority is not None:
+    per_slot["priority"] = jnp.full(jnp.shape(action), buffer.max_priority, jnp.float32)
   # Only the newest `length` steps survive a chunk longer than the ring; dropping the
   # rest statically also keeps the scatter indices unique.
   skip = max(num_steps - length, 0)
@@ -295,6 +306,71 @@ def replay_sample(buffer: ReplayBuffer, key, batch_size: int, n_step: int = 1,
     raise ValueError("replay_sample with n_step > 1 needs gamma")
   return batch.replace(multi_step=replay_multi_step(buffer, indices[0], indices[1],
                                                     n_step, gamma))
+
+
+def replay_sample_prioritized_indices(buffer: ReplayBuffer, key, batch_size: int,
+                                     importance_exponent) -> tuple[jax.Array, jax.Array,
+                                                                   jax.Array]:
+  """(env_index [B], slot_index [B], weight [B]) drawn with probability P(i) = p_i / sum p
+  over the sampleable transitions (Schaul et al. 2016, proportional variant; beyond the
+  paper, which samples uniformly).
+
+  Stratified: sample b is drawn from the b-th of B equal slices of the cumulative
+  priority mass. weight = (N P(i))^-beta / max over the batch (the importance-sampling
+  correction, beta = `importance_exponent`). With no sampleable transition every weight
+  is 0 (indices point at slot 0: finite data)."""
+  if buffer.priority is None:
+    raise ValueError("replay_sample_prioritized needs a buffer made with "
+                     "replay_init(..., prioritized=True)")
+  p = jnp.where(sampleable_mask(buffer), buffer.priority, 0.0).reshape(-1)
+  cumulative = jnp.cumsum(p)
+  total = cumulative[-1]
+  u = (jnp.arange(batch_size) + jax.random.uniform(key, (batch_size,))) / batch_size * total
+  flat = jnp.clip(jnp.searchsorted(cumulative, u, side="right"), 0, p.shape[0] - 1)
+  # Float rounding at a slice edge could land on a zero-priority frame: such a draw gets
+  # weight 0 like a filler.
+  ok = (p[flat] > 0) & (total > 0)
+  num = jnp.sum(p > 0)
+  prob = p[flat] / jnp.maximum(total, 1e-30)
+  weight = jnp.where(ok, (num * jnp.maximum(prob, 1e-30)) ** -importance_exponent, 0.0)
+  weight = weight / jnp.maximum(jnp.max(weight), 1e-30)
+  flat = jnp.where(ok, flat, 0)
+  env_idx, slot_idx = jnp.divmod(flat, buffer.length)
+  return env_idx.astype(jnp.int32), slot_idx.astype(jnp.int32), weight.astype(jnp.float32)
+
+
+def replay_sample_prioritized(buffer: ReplayBuffer, key, batch_size: int,
+                              importance_exponent, n_step: int = 1,
+                              gamma: Optional[float] = None
+                              ) -> tuple[Transition, tuple[jax.Array, jax.Array]]:
+  """Like `replay_sample`, drawn by priority; also returns (env_index, slot_index) for
+  `replay_update_priorities`. The IS correction is in `Transition.weight`."""
+  if n_step < 1:
+    raise ValueError(f"n_step must be >= 1, got {n_step}")
+  env_idx, slot_idx, weight = replay_sample_prioritized_indices(buffer, key, batch_size,
+                                                                importance_exponent)
+  batch = replay_gather(buffer, env_idx, slot_idx, weight)
+  if n_step > 1:
+    if gamma is None:
+      raise ValueError("replay_sample_prioritized with n_step > 1 needs gamma")
+    batch = batch.replace(multi_step=replay_multi_step(buffer, env_idx, slot_idx, n_step,
+                                                       gamma))
+  return batch, (env_idx, slot_idx)
+
+
+def replay_update_priorities(priority, max_priority, env_idx, slot_idx, td_error, weight,
+                             exponent: float, eps: float = 1e-6):
+  """(priority, max_priority) after a batch: p_i = (|delta_i| + eps)^exponent for the
+  real samples (weight > 0); fillers leave theirs unchanged. Takes the arrays rather
+  than the buffer, so an update loop can carry them while the frames stay read-only."""
+  new = ((jnp.abs(td_error) + eps) ** exponent).astype(jnp.float32)
+  real = weight > 0
+  # A filler points at some frame too (maybe one a real sample also updates): its index
+  # is sent out of bounds, and dropped.
+  slot_idx = jnp.where(real, slot_idx, priority.shape[1])
+  priority = priority.at[env_idx, slot_idx].set(new, mode="drop")
+  max_priority = jnp.maximum(max_priority, jnp.max(jnp.where(real, new, 0.0)))
+  return priority, max_priority.astype(jnp.float32)
 
 
 def replay_bytes_per_transition(buffer: ReplayBuffer) -> float:

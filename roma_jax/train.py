@@ -81,6 +81,13 @@ class TrainConfig:
   # stopping early at episode ends. It carries a sparse reward n steps back per target
   # update (Rainbow uses 3). 1 is the paper's target; the object model always uses s_{t+1}.
   n_step: int = 1
+  # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
+  # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
+  # importance-sampling exponent annealed linearly from importance_exponent_start to 1
+  # over total_steps. New transitions get the largest priority so far.
+  prioritized_replay: bool = False
+  priority_exponent: float = 0.6
+  importance_exponent_start: float = 0.4
 
   @property
   def samples_per_step(self) -> int:
@@ -113,6 +120,11 @@ class TrainConfig:
       raise ValueError(f"cell_size must be positive (metres), got {self.cell_size}")
     if not math.isfinite(self.q_init):
       raise ValueError(f"q_init must be a finite number, got {self.q_init}")
+    if not (math.isfinite(self.priority_exponent) and self.priority_exponent >= 0.0):
+      raise ValueError(f"priority_exponent must be >= 0, got {self.priority_exponent}")
+    if not 0.0 <= self.importance_exponent_start <= 1.0:
+      raise ValueError("importance_exponent_start must be in [0, 1], got "
+                       f"{self.importance_exponent_start}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -190,7 +202,7 @@ def positive_match_rates(positive_index, object_index, next_object_index) -> dic
 
 def make_gradient_step(config: TrainConfig, network, optimizer):
   """gradient_step(params, target_params, opt_state, batch, key) -> (params,
-  target_params, opt_state, metrics): one update of L = L_DQN + beta L_model (eq. 9)
+  target_params, opt_state, metrics, td_error [B]): one update of L = L_DQN + beta L_model (eq. 9)
   and the soft target update (Algorithm 1, lines 5-12)."""
 
   def loss_fn(params, target_params, batch: rb.Transition, key):
@@ -198,14 +210,14 @@ def make_gradient_step(config: TrainConfig, network, optimizer):
     out_next = network.apply(params, batch.next_obs)          # Double-Q argmax and z_{t+1}
     if config.n_step == 1:                                    # eq. 1
       out_target = network.apply(target_params, batch.next_obs)
-      dqn_loss, _ = objectives.double_dqn_loss(
+      dqn_loss, dqn_aux = objectives.double_dqn_loss(
           out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
           config.gamma, weights=batch.weight)
     else:  # n-step Double DQN: the same target, bootstrapped from s_{t+L}
       target = batch.multi_step
       out_boot = network.apply(params, target.obs)
       out_boot_target = network.apply(target_params, target.obs)
-      dqn_loss, _ = objectives.double_dqn_loss(
+      dqn_loss, dqn_aux = objectives.double_dqn_loss(
           out.q, out_boot.q, out_boot_target.q, batch.action, target.reward,
           target.terminated, target.discount, weights=batch.weight)
     q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
@@ -229,16 +241,17 @@ def make_gradient_step(config: TrainConfig, network, optimizer):
                      positive_cosine=model_aux["positive_cosine"],
                      **positive_match_rates(model_aux["positive_index"], batch.obs.object_index,
                                             batch.next_obs.object_index))
-    return loss, metrics
+    return loss, (metrics, dqn_aux["td_error"])
 
   def gradient_step(params, target_params, opt_state, batch: rb.Transition, key):
-    grads, metrics = jax.grad(loss_fn, has_aux=True)(params, target_params, batch, key)
+    grads, (metrics, td_error) = jax.grad(loss_fn, has_aux=True)(params, target_params,
+                                                                 batch, key)
     updates, opt_state = optimizer.update(grads, opt_state, params)
     params = optax.apply_updates(params, updates)
     # Soft target update after every gradient step (C.1, Algorithm 1 line 12).
     target_params = optax.incremental_update(params, target_params, config.target_smoothing)
     metrics["grad_norm"] = optax.global_norm(grads)
-    return params, target_params, opt_state, metrics
+    return params, target_params, opt_state, metrics, td_error
 
   return gradient_step
 
@@ -274,7 +287,8 @@ def make_train(config: TrainConfig):
     obs = ts.observation
     params = network.init(k_net, obs)
     one_obs = jax.tree.map(lambda x: x[0], obs)
-    buffer = rb.replay_init(one_obs, n, config.replay_capacity, fields)
+    buffer = rb.replay_init(one_obs, n, config.replay_capacity, fields,
+                            prioritized=config.prioritized_replay)
     oracle_carry = None
     if use_oracle:
       oracle_carry = OracleEpisodes(
@@ -334,25 +348,44 @@ def make_train(config: TrainConfig):
   # ------------------------------------------------------------------ learning
   gradient_step = make_gradient_step(config, network, optimizer)
 
-  def update(buffer: rb.ReplayBuffer, learner, _):
-    params, target_params, opt_state, key = learner
+  def importance_exponent_at(env_steps):
+    frac = jnp.clip(env_steps / config.total_steps, 0.0, 1.0)
+    return config.importance_exponent_start + frac * (1.0 - config.importance_exponent_start)
+
+  def update(buffer: rb.ReplayBuffer, importance_exponent, learner, _):
+    params, target_params, opt_state, key, priority, max_priority = learner
     key, k_sample, k_loss = jax.random.split(key, 3)
-    batch = rb.replay_sample(buffer, k_sample, config.batch_size, n_step=config.n_step,
-                             gamma=config.gamma)
-    params, target_params, opt_state, metrics = gradient_step(params, target_params, opt_state,
-                                                              batch, k_loss)
-    return (params, target_params, opt_state, key), metrics
+    if config.prioritized_replay:
+      # The frames stay read-only; only the priorities are carried through the loop.
+      batch, (env_idx, slot_idx) = rb.replay_sample_prioritized(
+          buffer.replace(priority=priority), k_sample, config.batch_size,
+          importance_exponent, n_step=config.n_step, gamma=config.gamma)
+    else:
+      batch = rb.replay_sample(buffer, k_sample, config.batch_size, n_step=config.n_step,
+                               gamma=config.gamma)
+    params, target_params, opt_state, metrics, td_error = gradient_step(
+        params, target_params, opt_state, batch, k_loss)
+    if config.prioritized_replay:
+      priority, max_priority = rb.replay_update_priorities(
+          priority, max_priority, env_idx, slot_idx, td_error, batch.weight,
+          config.priority_exponent)
+    return (params, target_params, opt_state, key, priority, max_priority), metrics
 
   def train_step(state: TrainState):
     state, stats = collect(state)
     # The buffer is read-only during the updates: close over it rather than carry it,
     # so the loop never copies it.
-    learner = (state.params, state.target_params, state.opt_state, state.key)
-    learner, metrics = jax.lax.scan(functools.partial(update, state.buffer), learner, None,
-                                    length=config.updates_per_collect)
-    params, target_params, opt_state, key = learner
+    learner = (state.params, state.target_params, state.opt_state, state.key,
+               state.buffer.priority, state.buffer.max_priority)
+    importance_exponent = importance_exponent_at(state.env_steps)
+    learner, metrics = jax.lax.scan(
+        functools.partial(update, state.buffer, importance_exponent), learner, None,
+        length=config.updates_per_collect)
+    params, target_params, opt_state, key, priority, max_priority = learner
     state = state.replace(params=params, target_params=target_params, opt_state=opt_state,
-                          key=key, updates=state.updates + config.updates_per_collect)
+                          key=key, updates=state.updates + config.updates_per_collect,
+                          buffer=state.buffer.replace(priority=priority,
+                                                      max_priority=max_priority))
     metrics = jax.tree.map(jnp.mean, metrics)
     episodes = jnp.maximum(stats["episodes"], 1)
     metrics.update(env_steps=state.env_steps, updates=state.updates,

@@ -100,9 +100,10 @@ def sample_many(buffer, seed: int):
   return _sample_many(buffer, jax.random.split(jax.random.key(seed), DRAWS))
 
 
-def fill(chunk_sizes, num_envs=SYN_ENVS, capacity=SYN_CAPACITY, fields=FIELDS):
+def fill(chunk_sizes, num_envs=SYN_ENVS, capacity=SYN_CAPACITY, fields=FIELDS,
+         prioritized=False):
   """Buffer filled with consecutive synthetic steps in the given chunks; 1 = replay_add."""
-  buffer = replay.replay_init(EXAMPLE_OBS, num_envs, capacity, fields)
+  buffer = replay.replay_init(EXAMPLE_OBS, num_envs, capacity, fields, prioritized)
   total = 0
   for size in chunk_sizes:
     args = synthetic_chunk(total, size, num_envs)
@@ -336,6 +337,76 @@ def test_sample_with_n_step_carries_the_targets_of_its_transitions():
     replay.replay_sample(buffer, key, BATCH, n_step=3)
   with pytest.raises(ValueError, match="n_step must be >= 1"):
     replay.replay_sample(buffer, key, BATCH, n_step=0, gamma=0.9)
+
+
+# ------------------------------------------------------------------ prioritized replay
+@functools.partial(jax.jit, static_argnames="beta")
+def _sample_prioritized_many(buffer, keys, beta):
+  draw = lambda k: replay.replay_sample_prioritized(buffer, k, BATCH, beta)
+  return jax.vmap(draw)(keys)
+
+
+def test_prioritized_sampling_follows_the_priorities():
+  buffer, total = fill((5, 5, 3), prioritized=True)
+  # Every frame came in at the initial max priority 1; set a pattern, with zeros, and a
+  # high priority on frames that are not sampleable (reset steps, the newest frame).
+  slot = np.arange(buffer.length)
+  pattern = np.asarray([[[1.0, 2.0, 4.0, 0.0][(e + s) % 4] for s in slot]
+                        for e in range(SYN_ENVS)], np.float32)
+  sampleable = np.asarray(replay.sampleable_mask(buffer))
+  priority = np.where(sampleable, pattern, 50.0).astype(np.float32)
+  buffer = buffer.replace(priority=jnp.asarray(priority))
+  expected = np.where(sampleable, pattern, 0.0)
+  expected = expected / expected.sum()
+  keys = jax.random.split(jax.random.key(12), DRAWS)
+  batch, (env_idx, slot_idx) = jax.device_get(_sample_prioritized_many(buffer, keys, 1.0))
+  assert np.asarray(batch.weight).min() > 0  # no draw landed on a zero-priority frame
+  counts = np.zeros_like(expected)
+  np.add.at(counts, (env_idx.ravel(), slot_idx.ravel()), 1)
+  assert (counts[expected == 0] == 0).all()
+  freq = counts / counts.sum()
+  big = expected > 0
+  np.testing.assert_allclose(freq[big], expected[big], rtol=0.25)
+  check_synthetic_transitions(batch, total, buffer.length)  # the pairs are real ones
+  # beta = 1: weight * P(i) is the same for every sample of a batch; the largest is 1.
+  prob = expected[env_idx, slot_idx]
+  ratio = batch.weight * prob
+  np.testing.assert_allclose(ratio, ratio[:, :1] * np.ones_like(ratio), rtol=1e-5)
+  np.testing.assert_allclose(batch.weight.max(axis=1), 1.0, rtol=1e-6)
+  # beta = 0: no correction.
+  flat, _ = jax.device_get(_sample_prioritized_many(buffer, keys, 0.0))
+  np.testing.assert_allclose(flat.weight, 1.0, rtol=1e-6)
+
+
+def test_priorities_update_and_new_transitions_get_the_largest():
+  buffer, total = fill((5, 5), prioritized=True)
+  np.testing.assert_array_equal(buffer.priority, 1.0)  # initial max priority
+  env_idx = jnp.array([0, 1, 2, 2], jnp.int32)
+  slot_idx = jnp.array([1, 2, 3, 4], jnp.int32)
+  td_error = jnp.array([0.5, -3.0, 0.01, 9.0])
+  weight = jnp.array([1.0, 0.3, 1.0, 0.0])  # the last one is a filler
+  priority, max_priority = replay.replay_update_priorities(
+      buffer.priority, buffer.max_priority, env_idx, slot_idx, td_error, weight, 0.5)
+  expected = np.ones(buffer.priority.shape, np.float32)
+  expected[0, 1], expected[1, 2], expected[2, 3] = (np.array([0.5, 3.0, 0.01]) + 1e-6) ** 0.5
+  np.testing.assert_allclose(priority, expected, rtol=1e-6)  # the filler wrote nothing
+  np.testing.assert_allclose(max_priority, np.sqrt(3.0 + 1e-6), rtol=1e-6)
+  buffer = buffer.replace(priority=priority, max_priority=max_priority)
+  added = add_sequence(buffer, *synthetic_chunk(total, 2, SYN_ENVS))
+  new_slots = [(int(buffer.write_pos) + k) % buffer.length for k in range(2)]
+  np.testing.assert_allclose(np.asarray(added.priority)[:, new_slots], np.sqrt(3.0 + 1e-6),
+                             rtol=1e-6)
+
+
+def test_prioritized_sampling_errors_and_empty_buffer():
+  uniform, _ = fill((5,))
+  with pytest.raises(ValueError, match="prioritized=True"):
+    replay.replay_sample_prioritized(uniform, jax.random.key(0), BATCH, 0.5)
+  empty, _ = fill((), prioritized=True)
+  batch, _ = replay.replay_sample_prioritized(empty, jax.random.key(0), BATCH, 0.5)
+  np.testing.assert_array_equal(batch.weight, 0.0)
+  for leaf in jax.tree.leaves(batch):
+    assert np.isfinite(np.asarray(leaf, np.float64)).all()
 
 
 # ------------------------------------------------------------------ real environment

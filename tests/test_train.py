@@ -15,6 +15,7 @@ import pytest
 from conftest import run_absl_main
 
 from roma_jax import checkpoint, train
+from roma_jax import replay as rb
 
 TINY = train.TrainConfig(task="make_coffee_nt", agent="roma", num_envs=2, collect_steps=16,
                          updates_per_collect=4, batch_size=8, replay_capacity=256,
@@ -64,6 +65,31 @@ def test_n_step_targets_change_the_updates_only(trainer):
   np.testing.assert_array_equal(np.asarray(first.buffer.action), np.asarray(one.buffer.action))
   differ = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), first.params, one.params)
   assert any(jax.tree.leaves(differ))
+
+
+def test_prioritized_replay_updates_priorities_and_resumes_exactly(tmp_path):
+  # gt (quick to compile), 3-step targets: the train step compiles once, the sampled
+  # transitions' priorities move off the initial 1, the largest never falls, and a
+  # checkpoint round trip (priorities included) continues bit for bit.
+  tr = train.make_train(TINY.replace(agent="gt", prioritized_replay=True, n_step=3))
+  step = jax.jit(chex.assert_max_traces(tr.train_step, n=1))
+  state = jax.jit(tr.init)(jax.random.key(0))
+  np.testing.assert_array_equal(state.buffer.priority, 0.0)
+  state, metrics = step(state)
+  assert np.isfinite(float(metrics["dqn_loss"]))
+  priority = np.asarray(state.buffer.priority)
+  held = np.asarray(rb.sampleable_mask(state.buffer))
+  assert (priority[held] > 0).all()
+  assert (priority[held] != 1.0).sum() >= 1  # updated from the TD errors
+  assert float(state.buffer.max_priority) >= 1.0
+  path = str(tmp_path / "per.msgpack")
+  checkpoint.save(path, state)
+  restored = checkpoint.restore(path, jax.jit(tr.init)(jax.random.key(5)))
+  a, _ = step(state)
+  b, _ = step(restored)
+  chex.assert_trees_all_equal(jax.tree.map(np.asarray, a.params),
+                              jax.tree.map(np.asarray, b.params))
+  np.testing.assert_array_equal(np.asarray(a.buffer.priority), np.asarray(b.buffer.priority))
 
 
 def test_seeds_diverge_and_match_single_runs(trainer, vmapped):
@@ -126,6 +152,10 @@ def test_bad_config_values():
     TINY.replace(q_init=float("nan")).validate()
   with pytest.raises(ValueError, match="n_step must be positive"):
     TINY.replace(n_step=0).validate()
+  with pytest.raises(ValueError, match="priority_exponent must be >= 0"):
+    TINY.replace(priority_exponent=-1.0).validate()
+  with pytest.raises(ValueError, match=r"importance_exponent_start must be in \[0, 1\]"):
+    TINY.replace(importance_exponent_start=2.0).validate()
 
 
 def test_oracle_episodes_act_in_training_only():
@@ -158,12 +188,13 @@ def test_oracle_episodes_act_in_training_only():
 
 
 def test_checkpoint_without_the_oracle_field_restores(trainer, tmp_path):
-  # Checkpoints written before TrainState.oracle existed lack the key: they still load.
+  # Checkpoints written before TrainState.oracle and ReplayBuffer.priority existed lack
+  # those keys (at the top and one level down): they still load.
   from flax import serialization
   state = jax.jit(trainer.init)(jax.random.key(3))
-  assert state.oracle is None
+  assert state.oracle is None and state.buffer.priority is None
   old = serialization.to_state_dict(jax.device_get(checkpoint._keys_to_data(state)))
-  del old["oracle"]
+  del old["oracle"], old["buffer"]["priority"], old["buffer"]["max_priority"]
   path = tmp_path / "old.msgpack"
   path.write_bytes(serialization.msgpack_serialize(old))
   restored = checkpoint.restore(str(path), jax.jit(trainer.init)(jax.random.key(99)))
