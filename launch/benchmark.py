@@ -36,6 +36,9 @@ Suites (one function each, registered in `SUITES`):
     interleaved rounds (every part once per round), so load on a shared machine hits
     every figure alike and the ratios stay fair.
   Writes <out>/train_<preset>_<agent>.json and .md.
+  targets: the fused train step of the default config against n-step targets and
+    prioritized replay (TARGET_VARIANTS), timed in --train_steps_timed interleaved
+    rounds; the ratio to the default is the figure. Writes <out>/targets_<preset>_<agent>.*
 """
 from __future__ import annotations
 
@@ -53,7 +56,7 @@ from absl import flags
 
 from launch import _machine
 
-SUITE_NAMES = ["env", "train"]
+SUITE_NAMES = ["env", "train", "targets"]
 
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("suite", "env", SUITE_NAMES, "Which benchmark suite to run.")
@@ -793,9 +796,72 @@ def suite_train() -> dict:
   return record
 
 
+TARGET_VARIANTS = {  # name -> TrainConfig overrides (beyond the paper except "default")
+    "default": {},
+    "n_step=3": dict(n_step=3),
+    "prioritized": dict(prioritized_replay=True),
+    "prioritized, n_step=3": dict(prioritized_replay=True, n_step=3),
+}
+
+
+def suite_targets() -> dict:
+  """The cost of the replay/target variants: the default fused train step against
+  n-step targets and prioritized replay, same task, agent and preset, timed in
+  interleaved rounds (one call of each per round) so a shared machine's load hits
+  every variant alike; the figure to read is the ratio to the default."""
+  import jax
+  from roma_jax import train
+  _ensure_task(FLAGS.task)
+  base = train.TrainConfig(task=FLAGS.task, agent=FLAGS.agent, preset=FLAGS.preset)
+  machine_info = _machine.describe()
+  print(f"targets suite: {FLAGS.agent} on {FLAGS.task}, preset {FLAGS.preset}, "
+        f"{base.samples_per_step:,} samples and {base.updates_per_collect} updates per "
+        f"step; {FLAGS.train_steps_timed} interleaved rounds", flush=True)
+  fns, states, compile_s = {}, {}, {}
+  for name, overrides in TARGET_VARIANTS.items():
+    trainer = train.make_train(base.replace(**overrides))
+    state = jax.jit(trainer.init)(jax.random.key(FLAGS.seed))
+    fns[name], compile_s[name] = _compile(jax.jit(trainer.train_step, donate_argnums=0),
+                                          state)
+    states[name], _, _ = _timed_calls(fns[name], state, 1)  # warm-up, fills the replay
+    print(f"  {name}: compile {compile_s[name]:.1f}s", flush=True)
+  times = {name: [] for name in TARGET_VARIANTS}
+  for _ in range(FLAGS.train_steps_timed):
+    for name in TARGET_VARIANTS:
+      states[name], _, t = _timed_calls(fns[name], states[name], 1)
+      times[name] += t
+  default = statistics.median(times["default"])
+  rows = []
+  for name in TARGET_VARIANTS:
+    median = statistics.median(times[name])
+    rows.append(dict(variant=name, overrides=TARGET_VARIANTS[name],
+                     compile_s=compile_s[name], **_best_median(times[name]),
+                     samples_per_s=base.samples_per_step / median,
+                     ratio_to_default=median / default))
+  lines = [f"# Train-step cost of the target / replay variants ({FLAGS.agent}, "
+           f"{FLAGS.task}, preset {FLAGS.preset})", "",
+           "## Machine", "", _machine.markdown(machine_info), "", "## Timings", "",
+           f"`python -m launch.benchmark --suite=targets --agent={FLAGS.agent} "
+           f"--task={FLAGS.task} --train_steps_timed={FLAGS.train_steps_timed}`; one "
+           f"train step = {base.samples_per_step:,} samples + {base.updates_per_collect} "
+           "updates; rounds interleaved, so read the ratios.", "",
+           "| variant | compile s | median s / step | best s / step | samples/s | "
+           "median vs default |", "|---|---|---|---|---|---|"]
+  lines += [f"| {r['variant']} | {r['compile_s']:.1f} | {r['median_s']:.2f} | "
+            f"{r['best_s']:.2f} | {_fmt_rate(r['samples_per_s'])} | "
+            f"{r['ratio_to_default']:.2f}x |" for r in rows]
+  md = "\n".join(lines) + "\n"
+  print("\n" + md)
+  record = dict(suite="targets", task=FLAGS.task, agent=FLAGS.agent, preset=FLAGS.preset,
+                rounds=FLAGS.train_steps_timed, machine=machine_info, rows=rows)
+  _write(f"targets_{FLAGS.preset}_{FLAGS.agent}", record, md)
+  return record
+
+
 SUITES: dict[str, Callable[[], dict]] = {
     "env": suite_env,
     "train": suite_train,
+    "targets": suite_targets,
 }
 assert sorted(SUITES) == sorted(SUITE_NAMES)
 
