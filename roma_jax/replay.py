@@ -296,16 +296,21 @@ def replay_sample(buffer: ReplayBuffer, key, batch_size: int, n_step: int = 1,
   """Uniform batch of sampleable transitions (see `replay_sample_indices` for weights).
   With `n_step` > 1 the batch also carries `multi_step` (needs `gamma`).
   `batch_size` and `n_step` are static: jit with `static_argnames`."""
+  env_idx, slot_idx, weight = replay_sample_indices(buffer, key, batch_size)
+  return _with_multi_step(buffer, replay_gather(buffer, env_idx, slot_idx, weight),
+                          env_idx, slot_idx, n_step, gamma)
+
+
+def _with_multi_step(buffer, batch: Transition, env_idx, slot_idx, n_step: int,
+                     gamma: Optional[float]) -> Transition:
   if n_step < 1:
     raise ValueError(f"n_step must be >= 1, got {n_step}")
-  indices = replay_sample_indices(buffer, key, batch_size)
-  batch = replay_gather(buffer, *indices)
   if n_step == 1:
     return batch
   if gamma is None:
-    raise ValueError("replay_sample with n_step > 1 needs gamma")
-  return batch.replace(multi_step=replay_multi_step(buffer, indices[0], indices[1],
-                                                    n_step, gamma))
+    raise ValueError("sampling with n_step > 1 needs gamma")
+  return batch.replace(multi_step=replay_multi_step(buffer, env_idx, slot_idx, n_step,
+                                                    gamma))
 
 
 def replay_sample_prioritized_indices(buffer: ReplayBuffer, key, batch_size: int,
@@ -345,16 +350,10 @@ def replay_sample_prioritized(buffer: ReplayBuffer, key, batch_size: int,
                               ) -> tuple[Transition, tuple[jax.Array, jax.Array]]:
   """Like `replay_sample`, drawn by priority; also returns (env_index, slot_index) for
   `replay_update_priorities`. The IS correction is in `Transition.weight`."""
-  if n_step < 1:
-    raise ValueError(f"n_step must be >= 1, got {n_step}")
   env_idx, slot_idx, weight = replay_sample_prioritized_indices(buffer, key, batch_size,
                                                                 importance_exponent)
-  batch = replay_gather(buffer, env_idx, slot_idx, weight)
-  if n_step > 1:
-    if gamma is None:
-      raise ValueError("replay_sample_prioritized with n_step > 1 needs gamma")
-    batch = batch.replace(multi_step=replay_multi_step(buffer, env_idx, slot_idx, n_step,
-                                                       gamma))
+  batch = _with_multi_step(buffer, replay_gather(buffer, env_idx, slot_idx, weight),
+                           env_idx, slot_idx, n_step, gamma)
   return batch, (env_idx, slot_idx)
 
 

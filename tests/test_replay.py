@@ -402,6 +402,14 @@ def test_prioritized_sampling_errors_and_empty_buffer():
   uniform, _ = fill((5,))
   with pytest.raises(ValueError, match="prioritized=True"):
     replay.replay_sample_prioritized(uniform, jax.random.key(0), BATCH, 0.5)
+  # n-step targets of a prioritized batch are those of the transitions it drew.
+  buffer, _ = fill((5, 5, 3), prioritized=True)
+  batch, (env_idx, slot_idx) = replay.replay_sample_prioritized(
+      buffer, jax.random.key(1), BATCH, 0.5, n_step=3, gamma=0.9)
+  chex.assert_trees_all_equal(batch.multi_step,
+                              multi_step(buffer, env_idx, slot_idx, n_step=3, gamma=0.9))
+  with pytest.raises(ValueError, match="needs gamma"):
+    replay.replay_sample_prioritized(buffer, jax.random.key(1), BATCH, 0.5, n_step=3)
   empty, _ = fill((), prioritized=True)
   batch, _ = replay.replay_sample_prioritized(empty, jax.random.key(0), BATCH, 0.5)
   np.testing.assert_array_equal(batch.weight, 0.0)
