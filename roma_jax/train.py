@@ -235,7 +235,8 @@ def make_gradient_step(config: TrainConfig, network, optimizer):
           forecast, out.z_obj, out_next.z_obj, out.mask,
           out_next.mask & (batch.weight > 0)[:, None],  # filler samples give no negatives
           is_interaction, key,
-          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives)
+          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives,
+          weights=batch.weight)  # prioritized replay: IS-weighted, as L_DQN is
       loss = loss + config.model_beta * model_loss              # eq. 9
       metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
                      positive_cosine=model_aux["positive_cosine"],

@@ -96,6 +96,35 @@ def test_contrastive_matches_numpy_reference(tau, clip):
     np.testing.assert_allclose(given, loss, rtol=1e-6)
 
 
+def test_contrastive_importance_weights():
+  """Prioritized replay's IS weights weight the mean over anchors by transition; 0/1
+  weights (the uniform sampler's mask) reproduce the unweighted loss exactly."""
+  data = batch(3, interaction=(True, True, True, True), num_valid_next=(5, 4, 2, 3))
+  key = jax.random.key(2)
+  weighted = jax.jit(functools.partial(contrastive_object_loss, tau=0.05, clip=5.0,
+                                       num_negatives=K))
+  plain, aux = weighted(**data, key=key)
+  per_anchor = np.asarray(aux["per_anchor_loss"], np.float64)
+  anchors = np.asarray(aux["positive_index"]) >= 0
+  ones, _ = weighted(**data, key=key, weights=jnp.ones(B))
+  np.testing.assert_array_equal(ones, plain)
+  w = np.array([0.2, 1.0, 0.5, 0.05])
+  loss, aux_w = weighted(**data, key=key, weights=jnp.asarray(w, jnp.float32))
+  anchor_w = anchors * w[:, None]
+  np.testing.assert_allclose(loss, (anchor_w * per_anchor).sum() / anchor_w.sum(), rtol=1e-5)
+  assert not np.isclose(loss, plain)
+  np.testing.assert_array_equal(aux_w["per_anchor_loss"], aux["per_anchor_loss"])
+  # A zero weight drops a transition as masking it out would: its anchors add nothing.
+  w0 = jnp.asarray([1.0, 0.0, 1.0, 1.0])
+  masked = dict(data, is_interaction=data["is_interaction"] & (w0 > 0))
+  dropped, _ = weighted(**masked, key=key)
+  zero_weight, _ = weighted(**data, key=key, weights=w0)
+  np.testing.assert_allclose(zero_weight, dropped, rtol=1e-6)
+  # No anchor with positive weight: 0, not NaN.
+  none, _ = weighted(**data, key=key, weights=jnp.zeros(B))
+  assert float(none) == 0.0
+
+
 def test_negative_sampling_is_valid_and_excludes_the_positive():
   mask_next = jnp.asarray(np.arange(N)[None] < np.array([[5], [0], [2], [3]]))
   positives = jnp.asarray(np.random.default_rng(0).integers(0, 2, (B, N)), jnp.int32)

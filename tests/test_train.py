@@ -92,6 +92,22 @@ def test_prioritized_replay_updates_priorities_and_resumes_exactly(tmp_path):
   np.testing.assert_array_equal(np.asarray(a.buffer.priority), np.asarray(b.buffer.priority))
 
 
+def test_object_model_loss_takes_the_importance_weights(trainer):
+  # roma under prioritized replay: the batch's IS weights weight the object-model loss as
+  # they weight L_DQN (self-normalised, so a constant weight changes nothing).
+  state, _ = jax.jit(trainer.train_step)(jax.jit(trainer.init)(jax.random.key(4)))
+  batch = rb.replay_sample(state.buffer, jax.random.key(1), 32)
+  assert int(jnp.sum(batch.action >= train.O.NUM_NAV)) >= 2  # interactions to weigh
+  step = jax.jit(trainer.gradient_step)
+  model_loss = lambda weight: float(step(state.params, state.target_params, state.opt_state,
+                                         batch.replace(weight=weight),
+                                         jax.random.key(2))[3]["model_loss"])
+  ones = model_loss(jnp.ones(32))
+  np.testing.assert_allclose(model_loss(jnp.full(32, 0.5)), ones, rtol=1e-5)
+  uneven = jnp.linspace(0.05, 1.0, 32)
+  assert not np.isclose(model_loss(uneven), ones, rtol=1e-4)
+
+
 def test_seeds_diverge_and_match_single_runs(trainer, vmapped):
   init_v, step_v = vmapped
   state = init_v(_seeds(0, 1))

@@ -82,7 +82,7 @@ def sample_negative_indices(key, mask_next, positive_index, num_negatives):
 
 def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, key, tau,
                             clip: Optional[float] = 85.0, num_negatives: int = 20,
-                            negative_index=None):
+                            negative_index=None, weights=None):
   """ROMA's contrastive object-model loss (eqs. 6, 12-14; A.1.1) -> (loss, aux).
 
   F [B, N, D]: object-model predictions for the slots at t (eq. 8); z_t, z_next
@@ -92,6 +92,10 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   over [0, s_1..s_K]. The paper's max(., m) is an upper bound, i.e. min (AGENT.md);
   clip=None leaves it unclipped. `negative_index` [B, N, K] (flat pool indices)
   overrides the sampling (the key is then unused). Mean over anchors; 0 if none.
+  `weights` [B] optional per-transition weights (prioritized replay's importance-sampling
+  correction): the mean over anchors is then weighted by their transition's weight, so
+  the object model's objective is the one under uniform replay. 0/1 weights (the uniform
+  sampler's mask) give exactly the unweighted mean.
   Padded slots and non-anchors are zeroed first (garbage there changes nothing). To
   drop invalid replay samples, AND their mask into is_interaction and mask_next.
 
@@ -133,7 +137,13 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
       axis=-1)
   count = jnp.sum(anchor.astype(jnp.float32))
   denom = jnp.maximum(count, 1.0)
-  loss = jnp.sum(jnp.where(anchor, per_anchor, 0.0)) / denom
+  if weights is None:
+    loss = jnp.sum(jnp.where(anchor, per_anchor, 0.0)) / denom
+  else:  # self-normalised like double_dqn_loss: sum(w * l) / sum(w) over anchors
+    anchor_weight = jnp.where(anchor, weights.astype(jnp.float32)[:, None], 0.0)
+    total_weight = jnp.sum(anchor_weight)
+    loss = (jnp.sum(anchor_weight * jnp.where(anchor, per_anchor, 0.0))
+            / jnp.where(total_weight > 0, total_weight, 1.0))
   aux = dict(
       num_anchors=count,
       positive_cosine=jnp.sum(jnp.where(anchor, positive_cos, 0.0)) / denom,

@@ -1,0 +1,84 @@
+"""How much of ROMA's update is the object model's? Gradient norms of the two terms of
+eq. 9 (L_DQN and beta * L_model) at a run's final params, on uniform and prioritized
+batches, against the global-norm clip (max_grad_norm) that scales their sum (issue 4,
+learning.md sec. 15).
+
+usage: python results/investigation/gradient_share.py <run dir> [batches]
+
+Per seed and batch kind: mean ||g_dqn||, ||beta g_model||, their cosine, ||g_total||,
+the share of batches where the clip is active, and the mean factor the clip scales the
+DQN gradient by, min(1, max_grad_norm / ||g_total||).
+"""
+import functools
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from roma_jax import replay as rb
+from roma_jax.agent import objectives
+from roma_jax.env import objects as O
+
+sys.path.insert(0, "results/investigation")
+from run_dir import load_run  # noqa: E402
+
+logdir = sys.argv[1]
+num_batches = int(sys.argv[2]) if len(sys.argv) > 2 else 20
+trainer, seeds, state = load_run(logdir)
+cfg, net = trainer.config, trainer.network
+print(f"{logdir}: agent {cfg.agent}, env_steps {np.asarray(state.env_steps).tolist()}, "
+      f"model_beta {cfg.model_beta}, model_tau {cfg.model_tau}, max_grad_norm "
+      f"{cfg.max_grad_norm}, {num_batches} batches of {cfg.batch_size}")
+
+
+def losses(params, target_params, batch, key):
+  """(L_DQN, beta * L_model) exactly as train.make_gradient_step builds them (n_step 1)."""
+  out = net.apply(params, batch.obs)
+  out_next = net.apply(params, batch.next_obs)
+  out_target = net.apply(target_params, batch.next_obs)
+  dqn, _ = objectives.double_dqn_loss(out.q, out_next.q, out_target.q, batch.action,
+                                      batch.reward, batch.terminated, cfg.gamma,
+                                      weights=batch.weight)
+  if cfg.agent != "roma":
+    return dqn, jnp.float32(0.0)
+  is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
+  slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
+  interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
+  forecast = net.apply(params, out.z_obj, out.relation, slot, interaction,
+                       method=type(net).object_model)
+  model, _ = objectives.contrastive_object_loss(
+      forecast, out.z_obj, out_next.z_obj, out.mask,
+      out_next.mask & (batch.weight > 0)[:, None], is_interaction, key,
+      tau=cfg.model_tau, clip=cfg.model_clip, num_negatives=cfg.model_negatives)
+  return dqn, cfg.model_beta * model
+
+
+@functools.partial(jax.jit, static_argnames="kind")
+def measure(params, target_params, buffer, key, kind):
+  def one(key):
+    k_sample, k_model = jax.random.split(key)
+    if buffer.priority is not None and kind == "prioritized":
+      batch, _ = rb.replay_sample_prioritized(buffer, k_sample, cfg.batch_size, 1.0)
+    else:
+      batch = rb.replay_sample(buffer, k_sample, cfg.batch_size)
+    g_dqn = jax.grad(lambda p: losses(p, target_params, batch, k_model)[0])(params)
+    g_model = jax.grad(lambda p: losses(p, target_params, batch, k_model)[1])(params)
+    n_dqn, n_model = optax.global_norm(g_dqn), optax.global_norm(g_model)
+    dot = sum(jnp.vdot(a, b) for a, b in zip(jax.tree.leaves(g_dqn), jax.tree.leaves(g_model)))
+    n_total = optax.global_norm(jax.tree.map(jnp.add, g_dqn, g_model))
+    return dict(dqn=n_dqn, model=n_model, cosine=dot / jnp.maximum(n_dqn * n_model, 1e-12),
+                total=n_total, clipped=(n_total > cfg.max_grad_norm).astype(jnp.float32),
+                dqn_scale=jnp.minimum(1.0, cfg.max_grad_norm / n_total))
+  return jax.tree.map(jnp.mean, jax.lax.map(one, jax.random.split(key, num_batches)))
+
+
+kinds = ["uniform"] + (["prioritized"] if state.buffer.priority is not None else [])
+for kind in kinds:
+  for i, s in enumerate(seeds):
+    sub = jax.tree.map(lambda x: x[i], state)
+    m = jax.device_get(measure(sub.params, sub.target_params, sub.buffer, jax.random.key(7), kind))
+    print(f"seed {s} {kind:11s}: ||g_dqn|| {m['dqn']:.4f}, ||beta g_model|| {m['model']:.4f}, "
+          f"cos {m['cosine']:+.3f}, ||g_total|| {m['total']:.4f}, clip active "
+          f"{100 * m['clipped']:.0f}%, DQN gradient scaled by {m['dqn_scale']:.3f}")
