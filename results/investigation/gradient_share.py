@@ -51,7 +51,8 @@ def losses(params, target_params, batch, key):
   model, _ = objectives.contrastive_object_loss(
       forecast, out.z_obj, out_next.z_obj, out.mask,
       out_next.mask & (batch.weight > 0)[:, None], is_interaction, key,
-      tau=cfg.model_tau, clip=cfg.model_clip, num_negatives=cfg.model_negatives)
+      tau=cfg.model_tau, clip=cfg.model_clip, num_negatives=cfg.model_negatives,
+      weights=batch.weight)
   return dqn, cfg.model_beta * model
 
 
