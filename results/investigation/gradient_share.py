@@ -6,8 +6,9 @@ learning.md sec. 15).
 usage: python results/investigation/gradient_share.py <run dir> [batches]
 
 Per seed and batch kind: mean ||g_dqn||, ||beta g_model||, their cosine, ||g_total||,
-the share of batches where the clip is active, and the mean factor the clip scales the
-DQN gradient by, min(1, max_grad_norm / ||g_total||).
+the share of batches where the clip is active, the mean factor the clip scales the
+DQN gradient by, min(1, max_grad_norm / ||g_total||), the mean norm of the object
+encodings z_obj (valid slots) and the mean |Q| of the replayed actions.
 """
 import functools
 import sys
@@ -69,9 +70,15 @@ def measure(params, target_params, buffer, key, kind):
     n_dqn, n_model = optax.global_norm(g_dqn), optax.global_norm(g_model)
     dot = sum(jnp.vdot(a, b) for a, b in zip(jax.tree.leaves(g_dqn), jax.tree.leaves(g_model)))
     n_total = optax.global_norm(jax.tree.map(jnp.add, g_dqn, g_model))
+    out = net.apply(params, batch.obs)
+    valid = out.mask & (batch.weight > 0)[:, None]
+    z_norm = jnp.sum(jnp.where(valid, jnp.linalg.norm(out.z_obj, axis=-1), 0.0)) / jnp.maximum(
+        jnp.sum(valid), 1)
+    q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
     return dict(dqn=n_dqn, model=n_model, cosine=dot / jnp.maximum(n_dqn * n_model, 1e-12),
                 total=n_total, clipped=(n_total > cfg.max_grad_norm).astype(jnp.float32),
-                dqn_scale=jnp.minimum(1.0, cfg.max_grad_norm / n_total))
+                dqn_scale=jnp.minimum(1.0, cfg.max_grad_norm / n_total), z_norm=z_norm,
+                q_abs=jnp.mean(jnp.abs(q_taken)))
   return jax.tree.map(jnp.mean, jax.lax.map(one, jax.random.split(key, num_batches)))
 
 
@@ -82,4 +89,5 @@ for kind in kinds:
     m = jax.device_get(measure(sub.params, sub.target_params, sub.buffer, jax.random.key(7), kind))
     print(f"seed {s} {kind:11s}: ||g_dqn|| {m['dqn']:.4f}, ||beta g_model|| {m['model']:.4f}, "
           f"cos {m['cosine']:+.3f}, ||g_total|| {m['total']:.4f}, clip active "
-          f"{100 * m['clipped']:.0f}%, DQN gradient scaled by {m['dqn_scale']:.3f}")
+          f"{100 * m['clipped']:.0f}%, DQN gradient scaled by {m['dqn_scale']:.3f}, "
+          f"mean ||z_obj|| {m['z_norm']:.2f}, mean |Q(s, a)| {m['q_abs']:.2f}")
