@@ -200,10 +200,10 @@ def positive_match_rates(positive_index, object_index, next_object_index) -> dic
               positive_match_visible=rate(same & still_visible, still_visible))
 
 
-def make_gradient_step(config: TrainConfig, network, optimizer):
-  """gradient_step(params, target_params, opt_state, batch, key) -> (params,
-  target_params, opt_state, metrics, td_error [B]): one update of L = L_DQN + beta L_model (eq. 9)
-  and the soft target update (Algorithm 1, lines 5-12)."""
+def make_loss(config: TrainConfig, network):
+  """loss_fn(params, target_params, batch, key) -> (L = L_DQN + beta L_model (eq. 9),
+  (metrics, td_error [B])). metrics holds dqn_loss and, for roma, model_loss as
+  differentiable values, so each term's gradient can be taken on its own."""
 
   def loss_fn(params, target_params, batch: rb.Transition, key):
     out = network.apply(params, batch.obs)
@@ -243,6 +243,15 @@ def make_gradient_step(config: TrainConfig, network, optimizer):
                      **positive_match_rates(model_aux["positive_index"], batch.obs.object_index,
                                             batch.next_obs.object_index))
     return loss, (metrics, dqn_aux["td_error"])
+
+  return loss_fn
+
+
+def make_gradient_step(config: TrainConfig, network, optimizer):
+  """gradient_step(params, target_params, opt_state, batch, key) -> (params,
+  target_params, opt_state, metrics, td_error [B]): one update of L = L_DQN + beta L_model (eq. 9)
+  and the soft target update (Algorithm 1, lines 5-12)."""
+  loss_fn = make_loss(config, network)
 
   def gradient_step(params, target_params, opt_state, batch: rb.Transition, key):
     grads, (metrics, td_error) = jax.grad(loss_fn, has_aux=True)(params, target_params,
@@ -431,7 +440,7 @@ def make_train(config: TrainConfig):
 
   return Trainer(init=init, train_step=train_step, evaluate=evaluate, config=config, env=env,
                  env_params=env_params, network=network, optimizer=optimizer,
-                 gradient_step=gradient_step)
+                 gradient_step=gradient_step, loss=make_loss(config, network))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -446,6 +455,7 @@ class Trainer:
   network: Any
   optimizer: Any
   gradient_step: Any   # one update on a given batch (used by the Python-loop reference)
+  loss: Any            # the loss of that update, eq. 9 (make_loss), for diagnostics
 
 
 def shard_over_seeds(tree, num_seeds: int):

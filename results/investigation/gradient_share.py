@@ -19,8 +19,6 @@ import numpy as np
 import optax
 
 from roma_jax import replay as rb
-from roma_jax.agent import objectives
-from roma_jax.env import objects as O
 
 sys.path.insert(0, "results/investigation")
 from run_dir import load_run  # noqa: E402
@@ -28,33 +26,16 @@ from run_dir import load_run  # noqa: E402
 logdir = sys.argv[1]
 num_batches = int(sys.argv[2]) if len(sys.argv) > 2 else 20
 trainer, seeds, state = load_run(logdir)
-cfg, net = trainer.config, trainer.network
+cfg, net = trainer.config, trainer.network  # net: the encodings below
 print(f"{logdir}: agent {cfg.agent}, env_steps {np.asarray(state.env_steps).tolist()}, "
       f"model_beta {cfg.model_beta}, model_tau {cfg.model_tau}, max_grad_norm "
       f"{cfg.max_grad_norm}, {num_batches} batches of {cfg.batch_size}")
 
 
 def losses(params, target_params, batch, key):
-  """(L_DQN, beta * L_model) exactly as train.make_gradient_step builds them (n_step 1)."""
-  out = net.apply(params, batch.obs)
-  out_next = net.apply(params, batch.next_obs)
-  out_target = net.apply(target_params, batch.next_obs)
-  dqn, _ = objectives.double_dqn_loss(out.q, out_next.q, out_target.q, batch.action,
-                                      batch.reward, batch.terminated, cfg.gamma,
-                                      weights=batch.weight)
-  if cfg.agent != "roma":
-    return dqn, jnp.float32(0.0)
-  is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
-  slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
-  interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
-  forecast = net.apply(params, out.z_obj, out.relation, slot, interaction,
-                       method=type(net).object_model)
-  model, _ = objectives.contrastive_object_loss(
-      forecast, out.z_obj, out_next.z_obj, out.mask,
-      out_next.mask & (batch.weight > 0)[:, None], is_interaction, key,
-      tau=cfg.model_tau, clip=cfg.model_clip, num_negatives=cfg.model_negatives,
-      weights=batch.weight)
-  return dqn, cfg.model_beta * model
+  """(L_DQN, beta * L_model): the two terms of the train step's own loss (eq. 9)."""
+  metrics = trainer.loss(params, target_params, batch, key)[1][0]
+  return metrics["dqn_loss"], cfg.model_beta * metrics.get("model_loss", jnp.float32(0.0))
 
 
 @functools.partial(jax.jit, static_argnames="kind")
@@ -62,9 +43,11 @@ def measure(params, target_params, buffer, key, kind):
   def one(key):
     k_sample, k_model = jax.random.split(key)
     if buffer.priority is not None and kind == "prioritized":
-      batch, _ = rb.replay_sample_prioritized(buffer, k_sample, cfg.batch_size, 1.0)
+      batch, _ = rb.replay_sample_prioritized(buffer, k_sample, cfg.batch_size, 1.0,
+                                              n_step=cfg.n_step, gamma=cfg.gamma)
     else:
-      batch = rb.replay_sample(buffer, k_sample, cfg.batch_size)
+      batch = rb.replay_sample(buffer, k_sample, cfg.batch_size, n_step=cfg.n_step,
+                               gamma=cfg.gamma)
     g_dqn = jax.grad(lambda p: losses(p, target_params, batch, k_model)[0])(params)
     g_model = jax.grad(lambda p: losses(p, target_params, batch, k_model)[1])(params)
     n_dqn, n_model = optax.global_norm(g_dqn), optax.global_norm(g_model)
