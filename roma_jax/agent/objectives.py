@@ -137,13 +137,13 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
       axis=-1)
   count = jnp.sum(anchor.astype(jnp.float32))
   denom = jnp.maximum(count, 1.0)
-  if weights is None:
-    loss = jnp.sum(jnp.where(anchor, per_anchor, 0.0)) / denom
-  else:  # self-normalised like double_dqn_loss: sum(w * l) / sum(w) over anchors
-    anchor_weight = jnp.where(anchor, weights.astype(jnp.float32)[:, None], 0.0)
-    total_weight = jnp.sum(anchor_weight)
-    loss = (jnp.sum(anchor_weight * jnp.where(anchor, per_anchor, 0.0))
-            / jnp.where(total_weight > 0, total_weight, 1.0))
+  # Self-normalised like double_dqn_loss, sum(w * l) / sum(w) over anchors; with no
+  # weights (or 0/1 ones) this is exactly the plain mean over anchors.
+  weights = jnp.ones((batch,), jnp.float32) if weights is None else weights
+  anchor_weight = jnp.where(anchor, weights.astype(jnp.float32)[:, None], 0.0)
+  total_weight = jnp.sum(anchor_weight)
+  loss = (jnp.sum(anchor_weight * jnp.where(anchor, per_anchor, 0.0))
+          / jnp.where(total_weight > 0, total_weight, 1.0))
   aux = dict(
       num_anchors=count,
       positive_cosine=jnp.sum(jnp.where(anchor, positive_cos, 0.0)) / denom,
