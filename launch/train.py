@@ -63,12 +63,17 @@ flags.DEFINE_float("priority_exponent", None, "Prioritized replay: alpha in "
                    "P(i) ~ (|delta_i| + 1e-6)^alpha (default 0.6).")
 flags.DEFINE_float("importance_exponent_start", None, "Prioritized replay: the "
                    "importance-sampling exponent at the start, annealed to 1 (default 0.4).")
+flags.DEFINE_enum("object_norm", None, ["none", "layer_norm"], "Beyond the paper: "
+                  "normalise the object encodings the attention and Q heads read "
+                  "(layer_norm, no learned gain; the object model keeps raw ones) or "
+                  "not (none, the paper's network).")
 
 _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
               "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
               "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init",
-              "n_step", "prioritized_replay", "priority_exponent", "importance_exponent_start")
+              "n_step", "prioritized_replay", "priority_exponent", "importance_exponent_start",
+              "object_norm")
 
 
 def config_from_flags():

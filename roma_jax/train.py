@@ -88,6 +88,10 @@ class TrainConfig:
   prioritized_replay: bool = False
   priority_exponent: float = 0.6
   importance_exponent_start: float = 0.4
+  # Beyond the paper, which leaves the encodings' scale free: "layer_norm" normalises the
+  # object encodings read by the attention and the Q heads; the object model keeps the raw
+  # ones (networks.NetworkConfig.object_norm). "none" is the paper's network.
+  object_norm: str = "none"
 
   @property
   def samples_per_step(self) -> int:
@@ -125,6 +129,9 @@ class TrainConfig:
     if not 0.0 <= self.importance_exponent_start <= 1.0:
       raise ValueError("importance_exponent_start must be in [0, 1], got "
                        f"{self.importance_exponent_start}")
+    if self.object_norm not in networks.OBJECT_NORMS:
+      raise ValueError(f"Unknown object_norm {self.object_norm!r}; valid: "
+                       f"{', '.join(networks.OBJECT_NORMS)}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -272,7 +279,8 @@ def make_train(config: TrainConfig):
                               randomize=config.randomize_layout,
                               max_steps=config.max_episode_steps, cell_size=config.cell_size)
   wrapper = NextStepAutoReset(env)
-  network = networks.make_network(config.agent, config.preset, q_bias_init=config.q_init)
+  network = networks.make_network(config.agent, config.preset, q_bias_init=config.q_init,
+                                  object_norm=config.object_norm)
   optimizer = make_optimizer(config)
   n = config.num_envs
   fields = replay_fields(config.agent)

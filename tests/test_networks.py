@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import roma_jax
+from roma_jax.agent import networks
 from roma_jax.agent import (AGENTS, NETWORK_PRESETS, RelationalObjectDQN, make_network,
                             masked_attention)
 from roma_jax.env import core
@@ -260,3 +261,63 @@ def test_q_bias_init_shifts_every_initial_q_value(agent):
   valid = np.isfinite(q0)
   assert np.array_equal(valid, np.isfinite(q1)) and not valid.all()
   np.testing.assert_allclose(q1[valid] - q0[valid], -4.0, atol=1e-5)
+
+
+def test_layer_normalize_is_zero_mean_unit_variance_and_keeps_zeros():
+  x = jnp.asarray(np.random.default_rng(0).normal(3.0, 7.0, (4, 5, 64)), jnp.float32)
+  y = np.asarray(networks.layer_normalize(x))
+  np.testing.assert_allclose(y.mean(-1), 0.0, atol=1e-5)
+  np.testing.assert_allclose(y.var(-1), 1.0, atol=1e-4)
+  np.testing.assert_allclose(np.asarray(networks.layer_normalize(10.0 * x)), y, atol=1e-5)
+  zero = networks.layer_normalize(jnp.zeros((2, 64)))
+  assert np.array_equal(np.asarray(zero), np.zeros((2, 64)))
+  grad = jax.grad(lambda v: jnp.sum(networks.layer_normalize(v)[0] ** 2))(jnp.zeros((2, 64)))
+  assert np.isfinite(np.asarray(grad)).all()  # padded (zero) slots give no NaN gradient
+
+
+def _scale_object_encoder_output(params, agent, factor):
+  """Multiply the object encoder's last Dense (kernel and bias) by `factor`; the Leaky
+  ReLU after it is positively homogeneous, so every raw z^{o,i} scales by `factor`."""
+  path = (("object_encoder", "Dense_0") if agent != "gt"
+          else ("object_encoder", "MLP_0", "Dense_1"))
+  params = jax.tree.map(lambda x: x, params)  # copy the nesting
+  layer = params["params"]
+  for name in path:
+    layer = layer[name]
+  for name in ("kernel", "bias"):
+    layer[name] = layer[name] * factor
+  return params
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_object_norm_makes_q_invariant_to_the_encodings_scale(agent):
+  obs = random_obs(7, [2, 9, 20])
+  plain, normed = make_network(agent), make_network(agent, object_norm="layer_norm")
+  params = random_params(plain, obs)
+  # No new parameters: the same tree serves both networks (checkpoints stay compatible).
+  chex.assert_trees_all_equal_shapes_and_dtypes(
+      params, jax.eval_shape(normed.init, jax.random.key(0), obs))
+  scaled = _scale_object_encoder_output(params, agent, 10.0)
+  out_plain, out_plain_scaled = plain.apply(params, obs), plain.apply(scaled, obs)
+  out, out_scaled = normed.apply(params, obs), normed.apply(scaled, obs)
+  valid = np.isfinite(np.asarray(out.q))
+  assert np.array_equal(valid, np.isfinite(np.asarray(out_plain.q))) and not valid.all()
+  # The raw encodings (the object model's inputs and targets) are the paper's.
+  np.testing.assert_array_equal(np.asarray(out.z_obj), np.asarray(out_plain.z_obj))
+  np.testing.assert_allclose(np.asarray(out_scaled.z_obj), 10.0 * np.asarray(out.z_obj),
+                             rtol=1e-4, atol=1e-5)
+  q, q_scaled = np.asarray(out.q)[valid], np.asarray(out_scaled.q)[valid]
+  np.testing.assert_allclose(q_scaled, q, rtol=1e-4, atol=1e-4)
+  # Without the norm the same rescaling moves the Q-values: the test can fail.
+  moved = np.abs(np.asarray(out_plain_scaled.q)[valid] - np.asarray(out_plain.q)[valid])
+  assert moved.max() > 100 * np.abs(q_scaled - q).max() + 1e-3
+  # Padded slots still cannot leak into the normalised Q-values.
+  junk = obs.replace(patches=jnp.where(obs.patch_mask[..., None, None, None], obs.patches,
+                                       255), gt_features=jnp.where(
+                                           obs.patch_mask[..., None], obs.gt_features, 9.0))
+  np.testing.assert_array_equal(np.asarray(normed.apply(params, junk).q), np.asarray(out.q))
+
+
+def test_object_norm_rejects_unknown_values():
+  with pytest.raises(ValueError, match="layer_norm"):
+    make_network("roma", object_norm="batch_norm")

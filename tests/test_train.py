@@ -172,6 +172,8 @@ def test_bad_config_values():
     TINY.replace(priority_exponent=-1.0).validate()
   with pytest.raises(ValueError, match=r"importance_exponent_start must be in \[0, 1\]"):
     TINY.replace(importance_exponent_start=2.0).validate()
+  with pytest.raises(ValueError, match="Unknown object_norm 'l2'; valid: none, layer_norm"):
+    TINY.replace(object_norm="l2").validate()
 
 
 def test_oracle_episodes_act_in_training_only():
@@ -258,6 +260,7 @@ def test_launcher_writes_metrics_and_resume_matches(tmp_path):
     (["--task=boil_water"], "toast_bread"),
     (["--preset=huge"], "paper"),
     (["--num_seeds=0"], "num_seeds"),
+    (["--object_norm=l2"], "layer_norm"),
 ])
 def test_launcher_rejects_bad_flags(args, message, tmp_path):
   out = subprocess.run([sys.executable, "-m", "launch.train", f"--logdir={tmp_path}"] + args,

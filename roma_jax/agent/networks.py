@@ -22,6 +22,8 @@ from flax import struct
 from roma_jax.env.types import Observation, checked_replace
 
 AGENTS = ("roma", "rodqn", "gt")
+OBJECT_NORMS = ("none", "layer_norm")
+LAYER_NORM_EPS = 1e-6
 NUM_NAV = 8
 NUM_INTERACTIONS = 8
 LOC_POSITION_SCALE = 5.0   # metres: x, y, z are divided by this
@@ -55,8 +57,18 @@ class NetworkConfig:
   # Beyond the paper, which is silent on it: the initial bias of the Q heads' output
   # layers, i.e. every Q-value's starting point. 0 is flax's default.
   q_bias_init: float = 0.0
+  # Beyond the paper, which leaves the encodings' scale free: "layer_norm" normalises
+  # the object encodings that eq. 2's attention and eq. 3's Q heads read to zero mean and
+  # unit variance over features (no learned gain or bias, so the parameters are those of
+  # "none"). The object model (eq. 8) and its contrastive loss (eq. 14) keep the raw
+  # encodings, so Table 3's temperature keeps its meaning: on normalised vectors of norm
+  # sqrt(obj_dim) nearly every score would pass the clip. Unbounded encodings grew on
+  # every collapsing seed measured (results/investigation/learning.md, sec. 15).
+  object_norm: str = "none"
 
   def __post_init__(self):
+    if self.object_norm not in OBJECT_NORMS:
+      raise ValueError(f"Unknown object_norm {self.object_norm!r}; valid: {OBJECT_NORMS}")
     # Lists (e.g. from a CLI or JSON) become tuples so the config stays hashable.
     for name in ("patch_channels", "ego_channels"):
       object.__setattr__(self, name, tuple(getattr(self, name)))
@@ -118,6 +130,15 @@ class QOutput:
   relation: chex.Array   # [B, N, obj_dim]: R(z^{o,i}, Z^o)
   context: chex.Array    # [B, context_dim]: z^k
   mask: chex.Array       # [B, N]: valid (visible) slots
+
+
+def layer_normalize(x):
+  """Parameter-free LayerNorm over the last axis: zero mean, unit variance (a zero
+  vector stays zero)."""
+  mean = jnp.mean(x, axis=-1, keepdims=True)
+  centred = x - mean
+  variance = jnp.mean(centred ** 2, axis=-1, keepdims=True)
+  return centred * jax.lax.rsqrt(variance + LAYER_NORM_EPS)
 
 
 def masked_attention(queries, keys, values, mask):
@@ -265,15 +286,19 @@ class RelationalObjectDQN(nn.Module):
     z_obj = self.encode_objects(obs)                     # [B, N, d_o]
     z_ctx = self.encode_context(obs)                     # [B, d_ctx]
     num_slots = z_obj.shape[1]
+    # What the attention and the Q heads read (NetworkConfig.object_norm).
+    z_read = z_obj
+    if self.config.object_norm == "layer_norm":
+      z_read = jnp.where(mask[..., None], layer_normalize(z_obj), 0.0)
     # eq. 2: R(z^{o,i}, Z^o) for every slot, and R(z^k, Z^o) for the navigation head.
-    relation = masked_attention(self.object_queries(z_obj), self.object_keys(z_obj),
-                                z_obj, mask)
+    relation = masked_attention(self.object_queries(z_read), self.object_keys(z_read),
+                                z_read, mask)
     context_relation = masked_attention(self.context_queries(z_ctx)[:, None, :],
-                                        self.context_keys(z_obj), z_obj, mask)[:, 0]
+                                        self.context_keys(z_read), z_read, mask)[:, 0]
     # eq. 3: Q_int per slot from [z^{o,i}, R(z^{o,i}, Z^o), z^k]; Q_nav from [z^k, R(z^k, Z^o)].
     ctx_per_slot = jnp.broadcast_to(z_ctx[:, None, :], z_ctx.shape[:1] + (num_slots,)
                                     + z_ctx.shape[1:])
-    q_int = self.f_int(jnp.concatenate([z_obj, relation, ctx_per_slot], axis=-1))
+    q_int = self.f_int(jnp.concatenate([z_read, relation, ctx_per_slot], axis=-1))
     q_int = jnp.where(mask[..., None], q_int, -jnp.inf)  # padded slots: never chosen
     q_nav = self.f_nav(jnp.concatenate([z_ctx, context_relation], axis=-1))
     q = jnp.concatenate([q_nav, q_int.reshape(q_int.shape[0], -1)], axis=-1)
