@@ -63,10 +63,11 @@ flags.DEFINE_float("priority_exponent", None, "Prioritized replay: alpha in "
                    "P(i) ~ (|delta_i| + 1e-6)^alpha (default 0.6).")
 flags.DEFINE_float("importance_exponent_start", None, "Prioritized replay: the "
                    "importance-sampling exponent at the start, annealed to 1 (default 0.4).")
-flags.DEFINE_enum("object_norm", None, ["none", "layer_norm"], "Beyond the paper: "
-                  "normalise the object encodings the attention and Q heads read "
-                  "(layer_norm, no learned gain; the object model keeps raw ones) or "
-                  "not (none, the paper's network).")
+# A string checked by TrainConfig.validate, so the valid names live in one place.
+flags.DEFINE_string("object_norm", None, "Beyond the paper: normalise the object "
+                    "encodings the attention and Q heads read (layer_norm, no learned "
+                    "gain; the object model keeps raw ones) or not (none, the paper's "
+                    "network).")
 
 _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
               "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
