@@ -254,11 +254,10 @@ def make_loss(config: TrainConfig, network):
   return loss_fn
 
 
-def make_gradient_step(config: TrainConfig, network, optimizer):
+def make_gradient_step(config: TrainConfig, loss_fn, optimizer):
   """gradient_step(params, target_params, opt_state, batch, key) -> (params,
-  target_params, opt_state, metrics, td_error [B]): one update of L = L_DQN + beta L_model (eq. 9)
-  and the soft target update (Algorithm 1, lines 5-12)."""
-  loss_fn = make_loss(config, network)
+  target_params, opt_state, metrics, td_error [B]): one update of L = L_DQN + beta L_model (eq. 9,
+  `loss_fn` from make_loss) and the soft target update (Algorithm 1, lines 5-12)."""
 
   def gradient_step(params, target_params, opt_state, batch: rb.Transition, key):
     grads, (metrics, td_error) = jax.grad(loss_fn, has_aux=True)(params, target_params,
@@ -364,7 +363,8 @@ def make_train(config: TrainConfig):
     return state, stats
 
   # ------------------------------------------------------------------ learning
-  gradient_step = make_gradient_step(config, network, optimizer)
+  loss_fn = make_loss(config, network)
+  gradient_step = make_gradient_step(config, loss_fn, optimizer)
 
   def importance_exponent_at(env_steps):
     frac = jnp.clip(env_steps / config.total_steps, 0.0, 1.0)
@@ -448,7 +448,7 @@ def make_train(config: TrainConfig):
 
   return Trainer(init=init, train_step=train_step, evaluate=evaluate, config=config, env=env,
                  env_params=env_params, network=network, optimizer=optimizer,
-                 gradient_step=gradient_step, loss=make_loss(config, network))
+                 gradient_step=gradient_step, loss=loss_fn)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -68,7 +68,8 @@ class NetworkConfig:
 
   def __post_init__(self):
     if self.object_norm not in OBJECT_NORMS:
-      raise ValueError(f"Unknown object_norm {self.object_norm!r}; valid: {OBJECT_NORMS}")
+      raise ValueError(f"Unknown object_norm {self.object_norm!r}; valid: "
+                       f"{', '.join(OBJECT_NORMS)}")
     # Lists (e.g. from a CLI or JSON) become tuples so the config stays hashable.
     for name in ("patch_channels", "ego_channels"):
       object.__setattr__(self, name, tuple(getattr(self, name)))
