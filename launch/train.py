@@ -69,12 +69,15 @@ flags.DEFINE_string("object_norm", None, "Beyond the paper: normalise the object
                     "gain; the object model keeps raw ones) or not (none, the paper's "
                     "network).")
 
+flags.DEFINE_string("model_kernel", None, "eq. 14's kernel: dot (the paper's) or cosine "
+                    "(unit vectors, App. C.2; wants a larger --model_tau, e.g. 0.1).")
+
 _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
               "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
               "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init",
               "n_step", "prioritized_replay", "priority_exponent", "importance_exponent_start",
-              "object_norm")
+              "object_norm", "model_kernel")
 
 
 def config_from_flags():

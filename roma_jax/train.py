@@ -63,6 +63,11 @@ class TrainConfig:
   model_clip: Optional[float] = 85.0  # the paper's m (an upper bound: min); None = off
   model_negatives: int = 20
   model_beta: float = 1e-3
+  # eq. 14's kernel: "dot" (the paper's final choice) or "cosine" (unit vectors, which
+  # App. C.2 reports trying). With "dot" at Table 3's tau the scores reach thousands and
+  # the loss works in a band |F.(z^- - z^+)| < m tau (learning.md sec. 17). A cosine
+  # kernel wants a larger tau (|s_k| <= 2 / tau; the clip m then never binds at tau > 0.024).
+  model_kernel: str = "dot"
   max_episode_steps: int = 500
   cell_size: float = grid.EnvConfig.cell_size  # metres per grid cell (0.25; 0.5 before)
   # Beyond the paper, a diagnostic (issue 4): the share of training episodes in which the
@@ -132,6 +137,9 @@ class TrainConfig:
     if self.object_norm not in networks.OBJECT_NORMS:
       raise ValueError(f"Unknown object_norm {self.object_norm!r}; valid: "
                        f"{', '.join(networks.OBJECT_NORMS)}")
+    if self.model_kernel not in objectives.MODEL_KERNELS:
+      raise ValueError(f"Unknown model_kernel {self.model_kernel!r}; valid: "
+                       f"{', '.join(objectives.MODEL_KERNELS)}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -243,7 +251,8 @@ def make_loss(config: TrainConfig, network):
           out_next.mask & (batch.weight > 0)[:, None],  # filler samples give no negatives
           is_interaction, key,
           tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives,
-          weights=batch.weight)  # prioritized replay: IS-weighted, as L_DQN is
+          weights=batch.weight,  # prioritized replay: IS-weighted, as L_DQN is
+          kernel=config.model_kernel)
       loss = loss + config.model_beta * model_loss              # eq. 9
       metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
                      positive_cosine=model_aux["positive_cosine"],

@@ -247,6 +247,41 @@ def test_gradient_reaches_predictions_and_encodings():
   np.testing.assert_array_equal(grad_z_t, 0.0)
 
 
+@functools.partial(jax.jit, static_argnames=("kernel",))
+def evaluate_kernel(data, key, tau, kernel):
+  return contrastive_object_loss(data["F"], data["z_t"], data["z_next"], data["mask_t"],
+                                 data["mask_next"], data["is_interaction"], key, tau,
+                                 clip=85.0, num_negatives=K, kernel=kernel)
+
+
+def test_cosine_kernel_is_the_dot_kernel_on_unit_vectors_and_ignores_scale():
+  data, key, tau = batch(8), jax.random.key(4), 0.1
+  unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), 1e-8)
+  cosine, aux = evaluate_kernel(data, key, tau, "cosine")
+  on_units, aux_units = evaluate_kernel(
+      dict(data, F=unit(data["F"]), z_next=unit(data["z_next"])), key, tau, "dot")
+  np.testing.assert_allclose(cosine, on_units, rtol=1e-5)
+  np.testing.assert_array_equal(aux["negative_index"], aux_units["negative_index"])
+  # Each vector rescaled by its own positive factor: the cosine loss does not move ...
+  rng = np.random.default_rng(8)
+  factor = lambda: jnp.asarray(rng.uniform(0.1, 30.0, size=(B, N, 1)), jnp.float32)
+  scaled = dict(data, F=data["F"] * factor(), z_next=data["z_next"] * factor(),
+                z_t=data["z_t"] * factor())
+  np.testing.assert_allclose(evaluate_kernel(scaled, key, tau, "cosine")[0], cosine,
+                             rtol=1e-5)
+  # ... while the paper's dot kernel does (so the check above can fail).
+  dot, _ = evaluate_kernel(data, key, tau, "dot")
+  assert abs(float(evaluate_kernel(scaled, key, tau, "dot")[0]) - float(dot)) > 1e-2
+  # Bounded scores: at Table 3's tau the loss stays below log(1 + K e^(2 / tau)).
+  tiny_tau = evaluate_kernel(dict(data, F=data["F"] * 1e4), key, PAPER_TAU, "cosine")[0]
+  assert np.isfinite(float(tiny_tau))
+
+
+def test_unknown_kernel_is_rejected():
+  with pytest.raises(ValueError, match="Unknown model_kernel 'l1'; valid: dot, cosine"):
+    evaluate_kernel(batch(9), jax.random.key(0), 0.1, "l1")
+
+
 # ------------------------------------------------------------------- Double DQN (eq. 1)
 @jax.jit
 def dqn(q, q_next_online, q_next_target, actions, rewards, terminated, weights=None,

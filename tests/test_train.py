@@ -108,6 +108,29 @@ def test_object_model_loss_takes_the_importance_weights(trainer):
   assert not np.isclose(model_loss(uneven), ones, rtol=1e-4)
 
 
+def test_model_kernel_reaches_the_object_model_loss(trainer):
+  # The config's kernel is the one the loss uses: on the same params, batch and key,
+  # cosine gives the loss objectives computes on unit vectors, and differs from dot.
+  state, _ = jax.jit(trainer.train_step)(jax.jit(trainer.init)(jax.random.key(4)))
+  batch = rb.replay_sample(state.buffer, jax.random.key(1), 32)
+  cosine = train.make_train(TINY.replace(model_kernel="cosine", model_tau=0.1))
+  dot = train.make_train(TINY.replace(model_tau=0.1))
+  loss = lambda tr: tr.loss(state.params, state.target_params, batch, jax.random.key(2))[1][0]
+  m_cos, m_dot = loss(cosine), loss(dot)
+  out, out_next = (trainer.network.apply(state.params, o) for o in (batch.obs, batch.next_obs))
+  is_interaction = (batch.action >= train.O.NUM_NAV) & (batch.weight > 0)
+  slot = jnp.clip((batch.action - train.O.NUM_NAV) // train.O.NUM_INTERACTIONS, 0, None)
+  interaction = jnp.clip((batch.action - train.O.NUM_NAV) % train.O.NUM_INTERACTIONS, 0, None)
+  F = trainer.network.apply(state.params, out.z_obj, out.relation, slot, interaction,
+                            method=type(trainer.network).object_model)
+  expected, _ = train.objectives.contrastive_object_loss(
+      F, out.z_obj, out_next.z_obj, out.mask, out_next.mask, is_interaction,
+      jax.random.key(2), tau=0.1, kernel="cosine", weights=batch.weight)
+  np.testing.assert_allclose(m_cos["model_loss"], expected, rtol=1e-5)
+  assert not np.isclose(float(m_cos["model_loss"]), float(m_dot["model_loss"]), rtol=1e-3)
+  np.testing.assert_allclose(m_cos["dqn_loss"], m_dot["dqn_loss"], rtol=1e-6)
+
+
 def test_seeds_diverge_and_match_single_runs(trainer, vmapped):
   init_v, step_v = vmapped
   state = init_v(_seeds(0, 1))
@@ -174,6 +197,8 @@ def test_bad_config_values():
     TINY.replace(importance_exponent_start=2.0).validate()
   with pytest.raises(ValueError, match="Unknown object_norm 'l2'; valid: none, layer_norm"):
     TINY.replace(object_norm="l2").validate()
+  with pytest.raises(ValueError, match="Unknown model_kernel 'l1'; valid: dot, cosine"):
+    TINY.replace(model_kernel="l1").validate()
 
 
 def test_oracle_episodes_act_in_training_only():
@@ -261,6 +286,7 @@ def test_launcher_writes_metrics_and_resume_matches(tmp_path):
     (["--preset=huge"], "paper"),
     (["--num_seeds=0"], "num_seeds"),
     (["--object_norm=l2"], "layer_norm"),
+    (["--model_kernel=l1"], "cosine"),
 ])
 def test_launcher_rejects_bad_flags(args, message, tmp_path):
   out = subprocess.run([sys.executable, "-m", "launch.train", f"--logdir={tmp_path}"] + args,

@@ -10,6 +10,10 @@ import jax
 import jax.numpy as jnp
 
 COSINE_EPS = 1e-8
+# eq. 14's kernel u.w: "dot" is the paper's dot product; "cosine" (beyond the paper's final
+# choice, one it reports trying in App. C.2) scores unit vectors, so |s_k| <= 2 / tau
+# whatever the encodings' scale.
+MODEL_KERNELS = ("dot", "cosine")
 
 
 def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminated, gamma,
@@ -82,7 +86,7 @@ def sample_negative_indices(key, mask_next, positive_index, num_negatives):
 
 def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, key, tau,
                             clip: Optional[float] = 85.0, num_negatives: int = 20,
-                            negative_index=None, weights=None):
+                            negative_index=None, weights=None, kernel: str = "dot"):
   """ROMA's contrastive object-model loss (eqs. 6, 12-14; A.1.1) -> (loss, aux).
 
   F [B, N, D]: object-model predictions for the slots at t (eq. 8); z_t, z_next
@@ -96,6 +100,8 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   correction): the mean over anchors is then weighted by their transition's weight, so
   the object model's objective is the one under uniform replay. 0/1 weights (the uniform
   sampler's mask) give exactly the unweighted mean.
+  `kernel` "dot" scores F.z (the paper's); "cosine" scores F.z / (|F| |z|), so the scores
+  are bounded by 2 / tau and cannot grow with the encodings (learning.md sec. 17).
   Padded slots and non-anchors are zeroed first (garbage there changes nothing). To
   drop invalid replay samples, AND their mask into is_interaction and mask_next.
 
@@ -104,6 +110,8 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   the B * N next-step pool), clip_fraction (share of anchor scores s_k above the clip),
   per_anchor_loss [B, N] (0 where no anchor).
   """
+  if kernel not in MODEL_KERNELS:
+    raise ValueError(f"Unknown model_kernel {kernel!r}; valid: {', '.join(MODEL_KERNELS)}")
   mask_next = mask_next.astype(bool)
   has_next = jnp.any(mask_next, axis=-1)
   anchor = (mask_t.astype(bool) & is_interaction.astype(bool)[:, None]
@@ -121,6 +129,9 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
         key, mask_next, positive_index, num_negatives)
   else:
     has_negatives = jnp.broadcast_to(jnp.sum(mask_next) > 1, (batch, slots))
+  if kernel == "cosine":  # after the positives' choice, which is cosine already (sec. 4.2)
+    unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), COSINE_EPS)
+    F, z_next = unit(F), unit(z_next)
   pool = z_next.reshape(batch * slots, dim)
   # The positive keeps its gradient: only its index was chosen without one.
   z_positive = jnp.take_along_axis(z_next, positive_index[..., None], axis=1)  # [B, N, D]
