@@ -340,7 +340,7 @@ def write_results(job: Job, runs_dir: str, sweep_command: str, machine_info: dic
     with open(tmp, "w", newline="") as f:
       w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
       w.writeheader()
-      w.writerows({k: r[k] for k in CSV_COLUMNS} for r in mine)
+      w.writerows({k: r.get(k, "") for k in CSV_COLUMNS} for r in mine)  # older runs: no grad_norm
     os.replace(tmp, csv_path)
     last = mine[-1]
     record = dict(

@@ -21,8 +21,11 @@ import time
 from typing import Callable, Sequence
 
 AGENTS = ("roma", "rodqn", "gt")  # == roma_jax.agent.networks.AGENTS (no jax import here)
+# grad_norm: the mean global gradient norm before the clip over the last collection's
+# updates (compare it with max_grad_norm). Files written before it existed lack the column.
 CSV_COLUMNS = ("env_steps", "seed", "success_rate", "return", "loss", "dqn_loss", "model_loss",
-               "epsilon", "train_success_rate", "train_return", "updates", "wall_s")
+               "grad_norm", "epsilon", "train_success_rate", "train_return", "updates",
+               "wall_s")
 
 
 class RunSetupError(ValueError):
@@ -156,6 +159,7 @@ def run_training(config, seeds: Sequence[int], logdir: str, *, resume: bool = Fa
                        **{"return": float(ev["episode_return"][i])},
                        loss=m.get("loss", float("nan")), dqn_loss=m.get("dqn_loss", float("nan")),
                        model_loss=m.get("model_loss", float("nan")),
+                       grad_norm=m.get("grad_norm", float("nan")),
                        epsilon=m.get("epsilon", 1.0),
                        train_success_rate=m.get("train_success_rate", float("nan")),
                        train_return=m.get("train_return", float("nan")),

@@ -270,6 +270,9 @@ def test_launcher_writes_metrics_and_resume_matches(tmp_path):
   assert [(int(r["env_steps"]), int(r["seed"])) for r in rows] == [
       (0, 0), (0, 1), (32, 0), (32, 1), (64, 0), (64, 1)]
   assert json.load(open(os.path.join(full, "config.json")))["seeds"] == [0, 1]
+  # The pre-clip gradient norm is logged once there were updates (none before: NaN).
+  assert all(np.isnan(float(r["grad_norm"])) for r in rows[:2])
+  assert all(np.isfinite(float(r["grad_norm"])) and float(r["grad_norm"]) > 0 for r in rows[2:])
   # A run stopped half way and resumed ends exactly like the uninterrupted one.
   part = str(tmp_path / "part")
   _run_launcher(logdir=part, total_steps=32, num_seeds=2, **_LAUNCH_FLAGS)
