@@ -2,6 +2,7 @@
 
     python -m launch.aggregate                                   # every task in results/
     python -m launch.aggregate --results_dir=results/lr_sweep --tasks=fill_cup
+    python -m launch.aggregate --results_dir=results/tuning/x --reference_dir=results
 
 Reads <results_dir>/<task>/<agent>/seed_<k>.csv and writes
   <results_dir>/<task>/summary.md   agent, seeds, final success mean +- SE, final IQM [95%
@@ -29,6 +30,10 @@ flags.DEFINE_list("tasks", [], "Comma-separated tasks whose summary.md and curve
                   "rewrite (default: every task folder with runs). The top-level summary.md "
                   "always lists every task with runs.")
 flags.DEFINE_string("reference_agent", "gt", "The agent whose AUC is 100% (ground truth).")
+flags.DEFINE_string("reference_dir", "", "Where the reference agent's runs are read from "
+                    "(default: --results_dir). A tuning sweep without gt runs of its own, e.g. "
+                    "--results_dir=results/tuning/x --reference_dir=results, is then compared "
+                    "with the default config's gt.")
 flags.DEFINE_float("threshold", 0.9, "Success rate for 'steps to threshold'.")
 
 _ORDER = ("gt", "roma", "rodqn")  # table order after the reference; others alphabetically
@@ -69,11 +74,19 @@ def _ordered(agents: list[str], reference: str) -> list[str]:
   return sorted(agents, key=lambda a: (rank.get(a, len(rank)), a))
 
 
-def task_stats(results_dir: str, task: str, reference: str, threshold: float):
+def task_stats(results_dir: str, task: str, reference: str, threshold: float,
+               reference_dir: str | None = None):
+  """AgentStats of every agent in results_dir/task; the reference agent's runs are read
+  from reference_dir (default results_dir), and None there means no reference."""
   from roma_jax.analysis import curves as C
   agents = _ordered(_agents_in(os.path.join(results_dir, task)), reference)
   loaded = {a: C.load_runs(results_dir, task, a) for a in agents}
-  ref = loaded.get(reference)
+  if reference_dir is None or os.path.abspath(reference_dir) == os.path.abspath(results_dir):
+    ref = loaded.get(reference)
+  elif reference in _agents_in(os.path.join(reference_dir, task)):
+    ref = C.load_runs(reference_dir, task, reference)
+  else:
+    ref = None
   out = []
   for agent in agents:
     steps, success, _ = loaded[agent]
@@ -127,7 +140,8 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
   return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
 
 
-def _notes(stats: list[AgentStats], reference: str, threshold: float) -> str:
+def _notes(stats: list[AgentStats], reference: str, threshold: float,
+           reference_from: str = "") -> str:
   t = f"{100 * threshold:g}%"
   points = {(len(s.env_steps), int(s.env_steps[0]), int(s.env_steps[-1])) for s in stats}
   lines = [
@@ -142,6 +156,9 @@ def _notes(stats: list[AgentStats], reference: str, threshold: float) -> str:
       f"- steps to {t}: the first evaluation point where the mean curve over seeds reaches "
       f"{t}. seeds reaching {t}: seeds whose own curve reaches it at some evaluation.",
   ]
+  if reference_from:
+    lines.append(f"- the {reference} runs that % of {reference} AUC compares with: "
+                 f"{reference_from}.")
   if len(points) == 1:
     n, lo, hi = next(iter(points))
     lines.append(f"- every agent was evaluated at the same {n} points, {lo:,} to {hi:,} "
@@ -200,6 +217,9 @@ def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
   results_dir, reference, threshold = FLAGS.results_dir, FLAGS.reference_agent, FLAGS.threshold
+  reference_dir = FLAGS.reference_dir or None
+  if reference_dir is not None and not os.path.isdir(reference_dir):
+    raise app.UsageError(f"--reference_dir={reference_dir} is not a directory")
   found = discover_tasks(results_dir)
   tasks = list(dict.fromkeys(FLAGS.tasks)) or found
   if not tasks:
@@ -212,11 +232,16 @@ def main(argv):
   all_rows, warned = [], False
   for task in found:  # the overall table covers every task, so --tasks=X drops none
     try:
-      stats = task_stats(results_dir, task, reference, threshold)
+      stats = task_stats(results_dir, task, reference, threshold, reference_dir)
     except (ValueError, FileNotFoundError) as e:
       sys.exit(f"launch.aggregate: {e}")
     rows = [_row(s) for s in stats]
     all_rows += [[task] + r for r in rows]
+    reference_from = ""
+    if reference_dir is not None and os.path.abspath(reference_dir) != os.path.abspath(results_dir):
+      ref_folder = os.path.join(reference_dir, task, reference)
+      reference_from = (f"`{ref_folder}/` ({len(glob.glob(os.path.join(ref_folder, 'seed_*.csv')))}"
+                        " seeds)" if os.path.isdir(ref_folder) else f"none in `{ref_folder}/`")
     if task not in tasks:
       continue
     task_dir = os.path.join(results_dir, task)
@@ -228,8 +253,9 @@ def main(argv):
     md = [f"# {task}", "",
           f"Success rate over seeds from `{task}/<agent>/seed_<k>.csv` (launch.experiment; "
           "each run's config, command and machine are in seed_<k>.json); regenerate with "
-          f"`python -m launch.aggregate --results_dir={results_dir} --tasks={task}`.", "",
-          _table(header, rows), "", _notes(stats, reference, threshold)]
+          f"`python -m launch.aggregate --results_dir={results_dir} --tasks={task}"
+          + (f" --reference_dir={reference_dir}" if reference_from else "") + "`.", "",
+          _table(header, rows), "", _notes(stats, reference, threshold, reference_from)]
     if plotted:
       md += ["", "![learning curves](curves.png)"]
     _write(os.path.join(task_dir, "summary.md"), "\n".join(md) + "\n")
@@ -237,7 +263,8 @@ def main(argv):
           + (" and curves.png" if plotted else ""))
   md = ["# Summary", "",
         f"One row per task and agent; details, notes and curves in `<task>/summary.md`. "
-        f"Regenerate with `python -m launch.aggregate --results_dir={results_dir}`. "
+        f"Regenerate with `python -m launch.aggregate --results_dir={results_dir}"
+        + (f" --reference_dir={reference_dir}" if reference_dir else "") + "`. "
         f"% of {reference} AUC compares both agents over the evaluation points they share "
         "(same x range).", "", _table(["task"] + header, all_rows)]
   _write(os.path.join(results_dir, "summary.md"), "\n".join(md) + "\n")

@@ -210,6 +210,26 @@ def test_aggregate_writes_summaries(synthetic_results, capsys):
     _run_aggregate(results_dir=str(synthetic_results), tasks=["make_salad"])
 
 
+def test_aggregate_takes_the_reference_from_another_dir(synthetic_results, tmp_path):
+  # A tuning sweep with roma only: % of gt AUC needs --reference_dir.
+  tuning = tmp_path / "tuning"
+  steps, curves = _SYNTHETIC[("toast_bread", "roma")]
+  for seed, curve in enumerate(curves):
+    _write_seed(str(tuning / "toast_bread" / "roma" / f"seed_{seed}.csv"), steps, curve)
+  _run_aggregate(results_dir=str(tuning))
+  assert _table_rows(tuning / "toast_bread" / "summary.md")["roma"][5] == "n/a (no gt runs)"
+  _run_aggregate(results_dir=str(tuning), reference_dir=str(synthetic_results))
+  rows = _table_rows(tuning / "toast_bread" / "summary.md")
+  assert list(rows) == ["roma"] and rows["roma"][5] == "66.7%"  # as in the same dir
+  text = (tuning / "toast_bread" / "summary.md").read_text()
+  assert f"{synthetic_results}/toast_bread/gt/` (3 seeds)" in text
+  assert f"--reference_dir={synthetic_results}" in text
+  assert _table_rows(tuning / "summary.md")[("toast_bread", "roma")][6] == "66.7%"
+  from absl import app
+  with pytest.raises(app.UsageError, match="is not a directory"):
+    _run_aggregate(results_dir=str(tuning), reference_dir=str(tmp_path / "nowhere"))
+
+
 def test_aggregate_plots_curves(synthetic_results):
   pytest.importorskip("matplotlib")
   _run_aggregate(results_dir=str(synthetic_results), tasks=["toast_bread"])
