@@ -215,6 +215,18 @@ def positive_match_rates(positive_index, object_index, next_object_index) -> dic
               positive_match_visible=rate(same & still_visible, still_visible))
 
 
+def object_model_forecast(network, params, out, batch: rb.Transition):
+  """(F [B, N, D], is_interaction [B]): eq. 8's forecast for every slot at t given the
+  batch's actions, and which transitions are object interactions (Algorithm 1, lines 6-8:
+  the object model trains on those only; filler samples of weight 0 are not)."""
+  is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
+  slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
+  interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
+  forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
+                           method=type(network).object_model)
+  return forecast, is_interaction
+
+
 def make_loss(config: TrainConfig, network):
   """loss_fn(params, target_params, batch, key) -> (L = L_DQN + beta L_model (eq. 9),
   (metrics, td_error [B])). metrics holds dqn_loss and, for roma, model_loss as
@@ -240,12 +252,7 @@ def make_loss(config: TrainConfig, network):
                    / jnp.maximum(jnp.sum(batch.weight), 1.0))
     loss = dqn_loss
     if config.agent == "roma":
-      # Algorithm 1, lines 6-8: the object model only on object-interaction transitions.
-      is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
-      slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
-      interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
-      forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
-                               method=type(network).object_model)
+      forecast, is_interaction = object_model_forecast(network, params, out, batch)
       model_loss, model_aux = objectives.contrastive_object_loss(
           forecast, out.z_obj, out_next.z_obj, out.mask,
           out_next.mask & (batch.weight > 0)[:, None],  # filler samples give no negatives

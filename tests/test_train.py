@@ -118,11 +118,7 @@ def test_model_kernel_reaches_the_object_model_loss(trainer):
   loss = lambda tr: tr.loss(state.params, state.target_params, batch, jax.random.key(2))[1][0]
   m_cos, m_dot = loss(cosine), loss(dot)
   out, out_next = (trainer.network.apply(state.params, o) for o in (batch.obs, batch.next_obs))
-  is_interaction = (batch.action >= train.O.NUM_NAV) & (batch.weight > 0)
-  slot = jnp.clip((batch.action - train.O.NUM_NAV) // train.O.NUM_INTERACTIONS, 0, None)
-  interaction = jnp.clip((batch.action - train.O.NUM_NAV) % train.O.NUM_INTERACTIONS, 0, None)
-  F = trainer.network.apply(state.params, out.z_obj, out.relation, slot, interaction,
-                            method=type(trainer.network).object_model)
+  F, is_interaction = train.object_model_forecast(trainer.network, state.params, out, batch)
   expected, _ = train.objectives.contrastive_object_loss(
       F, out.z_obj, out_next.z_obj, out.mask, out_next.mask, is_interaction,
       jax.random.key(2), tau=0.1, kernel="cosine", weights=batch.weight)

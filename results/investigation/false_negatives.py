@@ -29,8 +29,8 @@ import numpy as np
 import optax
 
 from roma_jax import replay as rb
+from roma_jax import train
 from roma_jax.agent import objectives
-from roma_jax.env import objects as O
 
 sys.path.insert(0, "results/investigation")
 from run_dir import load_run  # noqa: E402
@@ -50,25 +50,17 @@ def model_loss(params, batch, key, drop_same_object):
   pairs split by true object index; drop_same_object masks the false negatives out."""
   out = net.apply(params, batch.obs)
   out_next = net.apply(params, batch.next_obs)
-  is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
-  slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
-  interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
-  F = net.apply(params, out.z_obj, out.relation, slot, interaction,
-                method=type(net).object_model)
+  F, is_interaction = train.object_model_forecast(net, params, out, batch)
   mask_next = out_next.mask & (batch.weight > 0)[:, None]
   _, aux = objectives.contrastive_object_loss(   # the train step's own positives, negatives
       F, out.z_obj, out_next.z_obj, out.mask, mask_next, is_interaction, key,
-      tau=cfg.model_tau, clip=cfg.model_clip, num_negatives=cfg.model_negatives)
+      tau=cfg.model_tau, clip=cfg.model_clip, num_negatives=cfg.model_negatives,
+      kernel=cfg.model_kernel)
   anchor = aux["positive_index"] >= 0                                      # [B, N]
   pos = jnp.maximum(aux["positive_index"], 0)
   neg = aux["negative_index"]                                              # [B, N, K]
-  B, N, D = out_next.z_obj.shape
-  z_next = jnp.where(mask_next[..., None], out_next.z_obj, 0.0)
-  F = jnp.where(anchor[..., None], F, 0.0)
-  z_pos = jnp.take_along_axis(z_next, pos[..., None], axis=1)
-  pool = z_next.reshape(B * N, D)
-  scores = (jnp.einsum("bnd,bnkd->bnk", F, pool[neg])
-            - jnp.sum(F * z_pos, -1)[..., None]) / cfg.model_tau
+  B, N = anchor.shape
+  scores = aux["scores"]                                                   # before the clip
   if cfg.model_clip is not None:
     clipped = scores > cfg.model_clip
     scores = jnp.minimum(scores, cfg.model_clip)

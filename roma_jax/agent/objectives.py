@@ -108,7 +108,8 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   aux: num_anchors, positive_cosine (mean over anchors), positive_index [B, N] (next
   slot chosen as z_+, -1 where no anchor), negative_index [B, N, K] (flat indices into
   the B * N next-step pool), clip_fraction (share of anchor scores s_k above the clip),
-  per_anchor_loss [B, N] (0 where no anchor).
+  per_anchor_loss [B, N] (0 where no anchor), scores [B, N, K] (s_k before the clip, for
+  analysis; meaningful at anchors only).
   """
   if kernel not in MODEL_KERNELS:
     raise ValueError(f"Unknown model_kernel {kernel!r}; valid: {', '.join(MODEL_KERNELS)}")
@@ -138,6 +139,7 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   positive_logit = jnp.sum(F * z_positive, axis=-1)                        # F.z_+
   negative_logit = jnp.einsum("bnd,bnkd->bnk", F, pool[negative_index])    # F.z_k^-
   scores = (negative_logit - positive_logit[..., None]) / tau              # s_k (eq. 14)
+  raw_scores = scores
   clipped = jnp.zeros(scores.shape, bool) if clip is None else scores > clip
   if clip is not None:
     scores = jnp.minimum(scores, clip)
@@ -164,5 +166,6 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
                                       clipped, False).astype(jnp.float32))
       / jnp.maximum(count * negative_index.shape[-1], 1.0),
       per_anchor_loss=jnp.where(anchor, per_anchor, 0.0),
+      scores=raw_scores,
   )
   return loss, aux
