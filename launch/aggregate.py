@@ -77,11 +77,11 @@ def _ordered(agents: list[str], reference: str) -> list[str]:
 def task_stats(results_dir: str, task: str, reference: str, threshold: float,
                reference_dir: str | None = None):
   """AgentStats of every agent in results_dir/task; the reference agent's runs are read
-  from reference_dir (default results_dir), and None there means no reference."""
+  from reference_dir when given (None: results_dir), and none there means no reference."""
   from roma_jax.analysis import curves as C
   agents = _ordered(_agents_in(os.path.join(results_dir, task)), reference)
   loaded = {a: C.load_runs(results_dir, task, a) for a in agents}
-  if reference_dir is None or os.path.abspath(reference_dir) == os.path.abspath(results_dir):
+  if reference_dir is None:
     ref = loaded.get(reference)
   elif reference in _agents_in(os.path.join(reference_dir, task)):
     ref = C.load_runs(reference_dir, task, reference)
@@ -220,6 +220,8 @@ def main(argv):
   reference_dir = FLAGS.reference_dir or None
   if reference_dir is not None and not os.path.isdir(reference_dir):
     raise app.UsageError(f"--reference_dir={reference_dir} is not a directory")
+  if reference_dir is not None and os.path.abspath(reference_dir) == os.path.abspath(results_dir):
+    reference_dir = None  # the same folder: nothing to read from elsewhere
   found = discover_tasks(results_dir)
   tasks = list(dict.fromkeys(FLAGS.tasks)) or found
   if not tasks:
@@ -238,7 +240,7 @@ def main(argv):
     rows = [_row(s) for s in stats]
     all_rows += [[task] + r for r in rows]
     reference_from = ""
-    if reference_dir is not None and os.path.abspath(reference_dir) != os.path.abspath(results_dir):
+    if reference_dir is not None:
       ref_folder = os.path.join(reference_dir, task, reference)
       reference_from = (f"`{ref_folder}/` ({len(glob.glob(os.path.join(ref_folder, 'seed_*.csv')))}"
                         " seeds)" if os.path.isdir(ref_folder) else f"none in `{ref_folder}/`")
@@ -254,7 +256,7 @@ def main(argv):
           f"Success rate over seeds from `{task}/<agent>/seed_<k>.csv` (launch.experiment; "
           "each run's config, command and machine are in seed_<k>.json); regenerate with "
           f"`python -m launch.aggregate --results_dir={results_dir} --tasks={task}"
-          + (f" --reference_dir={reference_dir}" if reference_from else "") + "`.", "",
+          + (f" --reference_dir={reference_dir}" if reference_dir else "") + "`.", "",
           _table(header, rows), "", _notes(stats, reference, threshold, reference_from)]
     if plotted:
       md += ["", "![learning curves](curves.png)"]
