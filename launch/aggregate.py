@@ -10,6 +10,8 @@ Reads <results_dir>/<task>/<agent>/seed_<k>.csv and writes
                                     steps to --threshold (mean curve), seeds reaching it;
   <results_dir>/<task>/curves.png   mean +- SE and IQM [95% CI] curves (needs matplotlib:
                                     pip install -e ".[plots]"; without it only the tables);
+                                    with --reference_dir, the reference agent's curve
+                                    from there is drawn too, black and dashed;
   <results_dir>/summary.md          one row per task x agent, over every task with runs
                                     (--tasks only limits which task folders are rewritten).
 The statistics are roma_jax.analysis.curves.
@@ -87,29 +89,42 @@ def task_stats(results_dir: str, task: str, reference: str, threshold: float,
     ref = C.load_runs(reference_dir, task, reference)
   else:
     ref = None
-  out = []
-  for agent in agents:
-    steps, success, _ = loaded[agent]
-    mean, se = C.mean_and_standard_error(success)
-    pct, note, common = None, f"no {reference} runs", None
-    if ref is not None:
-      # Same x range for both: only the evaluation points they share.
-      common = C.common_points(steps, ref[0])
-      if len(common) < 2:
-        pct, note = float("nan"), f"fewer than 2 evaluation points shared with {reference}"
-      else:
-        ref_auc = C.auc(common, C.restrict(ref[0], ref[1].mean(0), common))
-        pct = C.percent_of_reference_auc(C.auc(common, C.restrict(steps, mean, common)),
-                                         ref_auc)
-        note = f"{reference} AUC is 0: it never succeeded" if ref_auc == 0 else ""
-    out.append(AgentStats(
-        agent=agent, env_steps=steps, success=success, mean=mean, se=se,
-        iqm=C.interquartile_mean(success, axis=0),
-        ci=C.iqm_bootstrap_ci(success, _RESAMPLES, _CONFIDENCE, _BOOT_SEED),
-        auc=float(C.auc(steps, mean)), pct_ref=pct, pct_note=note, common=common,
-        steps_to=C.steps_to_threshold(steps, mean, threshold),
-        seeds_reaching=int(np.sum(np.any(success >= threshold, axis=1)))))
-  return out
+  return [_agent_stats(agent, loaded[agent][0], loaded[agent][1], ref, reference, threshold)
+          for agent in agents]
+
+
+def reference_curve(reference_dir: str, task: str, reference: str, threshold: float):
+  """AgentStats of the reference agent's runs in reference_dir/task (its own 100%), drawn
+  beside a tuning folder's agents; None without runs there."""
+  from roma_jax.analysis import curves as C
+  if reference not in _agents_in(os.path.join(reference_dir, task)):
+    return None
+  steps, success, _ = C.load_runs(reference_dir, task, reference)
+  return _agent_stats(reference, steps, success, (steps, success), reference, threshold)
+
+
+def _agent_stats(agent, steps, success, ref, reference, threshold) -> AgentStats:
+  """One agent's statistics; ref = (env_steps, success) of the reference agent or None."""
+  from roma_jax.analysis import curves as C
+  mean, se = C.mean_and_standard_error(success)
+  pct, note, common = None, f"no {reference} runs", None
+  if ref is not None:
+    # Same x range for both: only the evaluation points they share.
+    common = C.common_points(steps, ref[0])
+    if len(common) < 2:
+      pct, note = float("nan"), f"fewer than 2 evaluation points shared with {reference}"
+    else:
+      ref_auc = C.auc(common, C.restrict(ref[0], ref[1].mean(0), common))
+      pct = C.percent_of_reference_auc(C.auc(common, C.restrict(steps, mean, common)),
+                                       ref_auc)
+      note = f"{reference} AUC is 0: it never succeeded" if ref_auc == 0 else ""
+  return AgentStats(
+      agent=agent, env_steps=steps, success=success, mean=mean, se=se,
+      iqm=C.interquartile_mean(success, axis=0),
+      ci=C.iqm_bootstrap_ci(success, _RESAMPLES, _CONFIDENCE, _BOOT_SEED),
+      auc=float(C.auc(steps, mean)), pct_ref=pct, pct_note=note, common=common,
+      steps_to=C.steps_to_threshold(steps, mean, threshold),
+      seeds_reaching=int(np.sum(np.any(success >= threshold, axis=1))))
 
 
 # ------------------------------------------------------------------ markdown
@@ -181,8 +196,10 @@ def _write(path: str, text: str) -> None:
 
 
 # ------------------------------------------------------------------ plots
-def plot_task(path: str, task: str, stats: list[AgentStats], threshold: float) -> bool:
-  """curves.png with two panels; False (nothing written) without matplotlib."""
+def plot_task(path: str, task: str, stats: list[AgentStats], threshold: float,
+              reference: AgentStats | None = None, reference_label: str = "") -> bool:
+  """curves.png with two panels; False (nothing written) without matplotlib. `reference`
+  (another folder's reference agent) is drawn in black, dashed, under `reference_label`."""
   try:
     import matplotlib
     matplotlib.use("Agg")  # files only, no display
@@ -190,6 +207,13 @@ def plot_task(path: str, task: str, stats: list[AgentStats], threshold: float) -
   except ImportError:
     return False
   fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+  if reference is not None:
+    r, x = reference, reference.env_steps
+    axes[0].plot(x, r.mean, color="black", ls="--", lw=1.2,
+                 label=f"{reference_label} ({r.success.shape[0]} seeds)")
+    axes[0].fill_between(x, r.mean - r.se, r.mean + r.se, color="black", alpha=0.08)
+    axes[1].plot(x, r.iqm, color="black", ls="--", lw=1.2, label=reference_label)
+    axes[1].fill_between(x, r.ci[0], r.ci[1], color="black", alpha=0.08)
   for s in stats:
     x = s.env_steps
     line, = axes[0].plot(x, s.mean, label=f"{s.agent} ({s.success.shape[0]} seeds)")
@@ -247,7 +271,11 @@ def main(argv):
     if task not in tasks:
       continue
     task_dir = os.path.join(results_dir, task)
-    plotted = plot_task(os.path.join(task_dir, "curves.png"), task, stats, threshold)
+    ref_curve = None
+    if reference_dir is not None and reference not in [s.agent for s in stats]:
+      ref_curve = reference_curve(reference_dir, task, reference, threshold)
+    plotted = plot_task(os.path.join(task_dir, "curves.png"), task, stats, threshold,
+                        ref_curve, f"{reference} from {reference_dir}")
     if not plotted and not warned:
       print('note: matplotlib is not installed (pip install -e ".[plots]"): writing tables '
             "only, no curves.png")

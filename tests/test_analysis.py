@@ -252,3 +252,34 @@ def test_aggregate_without_matplotlib(synthetic_results, monkeypatch, capsys):
   assert "matplotlib is not installed" in capsys.readouterr().out
   assert (synthetic_results / "toast_bread" / "summary.md").exists()
   assert not (synthetic_results / "toast_bread" / "curves.png").exists()
+
+
+def test_aggregate_draws_the_other_folders_reference(synthetic_results, tmp_path,
+                                                     monkeypatch):
+  # With --reference_dir, a tuning folder's plot shows gt's curve beside its own agents.
+  pytest.importorskip("matplotlib")
+  import matplotlib.axes
+  tuning = tmp_path / "tuning"
+  steps, curves = _SYNTHETIC[("toast_bread", "roma")]
+  for seed, curve in enumerate(curves):
+    _write_seed(str(tuning / "toast_bread" / "roma" / f"seed_{seed}.csv"), steps, curve)
+  labels = []
+  real_plot = matplotlib.axes.Axes.plot
+
+  def spy(self, *args, **kwargs):
+    labels.append(kwargs.get("label"))
+    return real_plot(self, *args, **kwargs)
+
+  monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+  _run_aggregate(results_dir=str(tuning))
+  assert not any(l and l.startswith("gt") for l in labels)
+  labels.clear()
+  _run_aggregate(results_dir=str(tuning), reference_dir=str(synthetic_results))
+  assert f"gt from {synthetic_results} (3 seeds)" in labels
+  assert "roma (3 seeds)" in labels
+  from launch import aggregate
+  ref = aggregate.reference_curve(str(synthetic_results), "toast_bread", "gt", 0.9)
+  gt_steps, gt_curves = _SYNTHETIC[("toast_bread", "gt")]
+  np.testing.assert_allclose(ref.mean, np.mean(gt_curves, axis=0))
+  assert ref.pct_ref == pytest.approx(100.0)
+  assert aggregate.reference_curve(str(tuning), "toast_bread", "gt", 0.9) is None
