@@ -78,19 +78,21 @@ def _ordered(agents: list[str], reference: str) -> list[str]:
 
 def task_stats(results_dir: str, task: str, reference: str, threshold: float,
                reference_dir: str | None = None):
-  """AgentStats of every agent in results_dir/task; the reference agent's runs are read
-  from reference_dir when given (None: results_dir), and none there means no reference."""
+  """(AgentStats of every agent in results_dir/task, the reference's AgentStats when read
+  from reference_dir or None). The reference agent's runs are read from reference_dir
+  when given (None: results_dir), and none there means no reference."""
   from roma_jax.analysis import curves as C
   agents = _ordered(_agents_in(os.path.join(results_dir, task)), reference)
   loaded = {a: C.load_runs(results_dir, task, a) for a in agents}
+  outside = None
   if reference_dir is None:
     ref = loaded.get(reference)
-  elif reference in _agents_in(os.path.join(reference_dir, task)):
-    ref = C.load_runs(reference_dir, task, reference)
   else:
-    ref = None
-  return [_agent_stats(agent, loaded[agent][0], loaded[agent][1], ref, reference, threshold)
-          for agent in agents]
+    outside = reference_curve(reference_dir, task, reference, threshold)
+    ref = None if outside is None else (outside.env_steps, outside.success)
+  stats = [_agent_stats(agent, loaded[agent][0], loaded[agent][1], ref, reference, threshold)
+           for agent in agents]
+  return stats, outside
 
 
 def reference_curve(reference_dir: str, task: str, reference: str, threshold: float):
@@ -258,7 +260,8 @@ def main(argv):
   all_rows, warned = [], False
   for task in found:  # the overall table covers every task, so --tasks=X drops none
     try:
-      stats = task_stats(results_dir, task, reference, threshold, reference_dir)
+      stats, outside_reference = task_stats(results_dir, task, reference, threshold,
+                                            reference_dir)
     except (ValueError, FileNotFoundError) as e:
       sys.exit(f"launch.aggregate: {e}")
     rows = [_row(s) for s in stats]
@@ -271,11 +274,10 @@ def main(argv):
     if task not in tasks:
       continue
     task_dir = os.path.join(results_dir, task)
-    ref_curve = None
-    if reference_dir is not None and reference not in [s.agent for s in stats]:
-      ref_curve = reference_curve(reference_dir, task, reference, threshold)
+    if reference in [s.agent for s in stats]:
+      outside_reference = None  # the folder's own reference curve is drawn already
     plotted = plot_task(os.path.join(task_dir, "curves.png"), task, stats, threshold,
-                        ref_curve, f"{reference} from {reference_dir}")
+                        outside_reference, f"{reference} from {reference_dir}")
     if not plotted and not warned:
       print('note: matplotlib is not installed (pip install -e ".[plots]"): writing tables '
             "only, no curves.png")
