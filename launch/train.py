@@ -62,7 +62,10 @@ flags.DEFINE_bool("prioritized_replay", None, "Beyond the paper (uniform replay)
 flags.DEFINE_float("priority_exponent", None, "Prioritized replay: alpha in "
                    "P(i) ~ (|delta_i| + 1e-6)^alpha (default 0.6).")
 flags.DEFINE_float("importance_exponent_start", None, "Prioritized replay: the "
-                   "importance-sampling exponent at the start, annealed to 1 (default 0.4).")
+                   "importance-sampling exponent at the start (default 0.4).")
+flags.DEFINE_float("importance_exponent_end", None, "Prioritized replay: the "
+                   "importance-sampling exponent at total_steps, annealed linearly from "
+                   "the start (default 1, Schaul et al.; Ape-X keeps 0.4).")
 # A string checked by TrainConfig.validate, so the valid names live in one place.
 flags.DEFINE_string("object_norm", None, "Beyond the paper: normalise the object "
                     "encodings the attention and Q heads read (layer_norm, no learned "
@@ -77,7 +80,7 @@ _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
               "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init",
               "n_step", "prioritized_replay", "priority_exponent", "importance_exponent_start",
-              "object_norm", "model_kernel")
+              "importance_exponent_end", "object_norm", "model_kernel")
 
 
 def config_from_flags():

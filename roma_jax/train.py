@@ -88,11 +88,13 @@ class TrainConfig:
   n_step: int = 1
   # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
   # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
-  # importance-sampling exponent annealed linearly from importance_exponent_start to 1
-  # over total_steps. New transitions get the largest priority so far.
+  # importance-sampling exponent annealed linearly from importance_exponent_start to
+  # importance_exponent_end over total_steps (Schaul et al.: 0.4 -> 1; Ape-X, Horgan et
+  # al. 2018, keeps 0.4 throughout). New transitions get the largest priority so far.
   prioritized_replay: bool = False
   priority_exponent: float = 0.6
   importance_exponent_start: float = 0.4
+  importance_exponent_end: float = 1.0
   # Beyond the paper, which leaves the encodings' scale free: "layer_norm" normalises the
   # object encodings read by the attention and the Q heads; the object model keeps the raw
   # ones (networks.NetworkConfig.object_norm). "none" is the paper's network.
@@ -131,9 +133,9 @@ class TrainConfig:
       raise ValueError(f"q_init must be a finite number, got {self.q_init}")
     if not (math.isfinite(self.priority_exponent) and self.priority_exponent >= 0.0):
       raise ValueError(f"priority_exponent must be >= 0, got {self.priority_exponent}")
-    if not 0.0 <= self.importance_exponent_start <= 1.0:
-      raise ValueError("importance_exponent_start must be in [0, 1], got "
-                       f"{self.importance_exponent_start}")
+    for name in ("importance_exponent_start", "importance_exponent_end"):
+      if not 0.0 <= getattr(self, name) <= 1.0:
+        raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
     if self.object_norm not in networks.OBJECT_NORMS:
       raise ValueError(f"Unknown object_norm {self.object_norm!r}; valid: "
                        f"{', '.join(networks.OBJECT_NORMS)}")
@@ -225,6 +227,14 @@ def object_model_forecast(network, params, out, batch: rb.Transition):
   forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
                            method=type(network).object_model)
   return forecast, is_interaction
+
+
+def importance_exponent_at(config: TrainConfig, env_steps):
+  """Prioritized replay's importance-sampling exponent after env_steps samples: linear
+  from importance_exponent_start at 0 to importance_exponent_end at total_steps."""
+  frac = jnp.clip(env_steps / config.total_steps, 0.0, 1.0)
+  return (config.importance_exponent_start
+          + frac * (config.importance_exponent_end - config.importance_exponent_start))
 
 
 def make_loss(config: TrainConfig, network):
@@ -382,10 +392,6 @@ def make_train(config: TrainConfig):
   loss_fn = make_loss(config, network)
   gradient_step = make_gradient_step(config, loss_fn, optimizer)
 
-  def importance_exponent_at(env_steps):
-    frac = jnp.clip(env_steps / config.total_steps, 0.0, 1.0)
-    return config.importance_exponent_start + frac * (1.0 - config.importance_exponent_start)
-
   def update(buffer: rb.ReplayBuffer, importance_exponent, learner, _):
     params, target_params, opt_state, key, priority, max_priority = learner
     key, k_sample, k_loss = jax.random.split(key, 3)
@@ -411,7 +417,7 @@ def make_train(config: TrainConfig):
     # so the loop never copies it.
     learner = (state.params, state.target_params, state.opt_state, state.key,
                state.buffer.priority, state.buffer.max_priority)
-    importance_exponent = importance_exponent_at(state.env_steps)
+    importance_exponent = importance_exponent_at(config, state.env_steps)
     learner, metrics = jax.lax.scan(
         functools.partial(update, state.buffer, importance_exponent), learner, None,
         length=config.updates_per_collect)

@@ -67,6 +67,15 @@ def test_n_step_targets_change_the_updates_only(trainer):
   assert any(jax.tree.leaves(differ))
 
 
+def test_importance_exponent_anneals_from_start_to_end():
+  config = TINY.replace(importance_exponent_start=0.4, total_steps=1000)
+  at = lambda c, n: float(train.importance_exponent_at(c, jnp.int32(n)))
+  np.testing.assert_allclose([at(config, n) for n in (0, 500, 1000, 2000)],
+                             [0.4, 0.7, 1.0, 1.0], rtol=1e-6)  # Schaul et al.'s default
+  fixed = config.replace(importance_exponent_end=0.4)           # Ape-X: constant
+  np.testing.assert_allclose([at(fixed, n) for n in (0, 500, 1000)], [0.4] * 3, rtol=1e-6)
+
+
 def test_prioritized_replay_updates_priorities_and_resumes_exactly(tmp_path):
   # gt (quick to compile), 3-step targets: the train step compiles once, the sampled
   # transitions' priorities move off the initial 1, the largest never falls, and a
@@ -191,6 +200,8 @@ def test_bad_config_values():
     TINY.replace(priority_exponent=-1.0).validate()
   with pytest.raises(ValueError, match=r"importance_exponent_start must be in \[0, 1\]"):
     TINY.replace(importance_exponent_start=2.0).validate()
+  with pytest.raises(ValueError, match=r"importance_exponent_end must be in \[0, 1\]"):
+    TINY.replace(importance_exponent_end=-0.1).validate()
   with pytest.raises(ValueError, match="Unknown object_norm 'l2'; valid: none, layer_norm"):
     TINY.replace(object_norm="l2").validate()
   with pytest.raises(ValueError, match="Unknown model_kernel 'l1'; valid: dot, cosine"):
