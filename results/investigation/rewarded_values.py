@@ -11,6 +11,7 @@ only) as expected draws per collection (updates_per_collect x batch_size x P(i))
 same for the transition one step earlier in the same episode, with its one-step Double
 DQN target. A uniform reference batch gives the typical |TD error| and priority.
 """
+import collections
 import sys
 
 import jax
@@ -18,12 +19,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from roma_jax import replay as rb
+from roma_jax.env import objects as O
 from roma_jax.train import importance_exponent_at, valid_action_mask
 
 sys.path.insert(0, "results/investigation")
 from run_dir import load_run  # noqa: E402
 
 CHUNK = 64
+
 logdir = sys.argv[1]
 trainer, seeds, state = load_run(logdir)
 cfg, net = trainer.config, trainer.network
@@ -86,6 +89,24 @@ for i, seed in enumerate(seeds):
   r = run_chunks(sub.params, sub.target_params, buf, env_idx, slot_idx)
   describe("rewarded (target +1)", r,
            None if prob is None else per_collect * prob[env_idx, slot_idx])
+  # Which action finished the task: the task may have several routes (cook_potato: the
+  # pot on a burner with its knob on, the pan likewise, or the microwave), and the
+  # scripted oracle takes one of them.
+  types = np.asarray(trainer.env_params.init_objects.obj_type)
+  action = np.asarray(buf.action)[env_idx, slot_idx]
+  object_index = np.asarray(buf.frames.object_index)[env_idx, slot_idx]
+  routes = collections.defaultdict(list)
+  for n, (a, idx) in enumerate(zip(action, object_index)):
+    if a < O.NUM_NAV:
+      routes[f"navigation {a}"].append(n)
+      continue
+    slot, kind = divmod(int(a) - O.NUM_NAV, O.NUM_INTERACTIONS)
+    name = O.ObjType(types[idx[slot]]).name if idx[slot] >= 0 else "?"
+    routes[f"{O.Interaction(kind).name} {name}"].append(n)
+  for route, rows in sorted(routes.items(), key=lambda kv: -len(kv[1])):
+    rows = np.asarray(rows)
+    print(f"    finishing action {route:22s}: {len(rows):4d}, Q(s,a) mean "
+          f"{r['q'][rows].mean():+.3f}, a greedy {100 * r['greedy'][rows].mean():.0f}%")
   # The step before, where it is in the same episode: frame t-1 valid and not a done step.
   prev = (slot_idx - 1) % buf.length
   keep = (ok[env_idx, prev] & ~np.asarray(buf.terminated)[env_idx, prev]
