@@ -128,7 +128,9 @@ for i, seed in enumerate(seeds):
     # A draw's gradient is scaled by its IS weight, prop. to P(i)^-b: the expected weight
     # a transition gets per collection is prop. to P(i)^(1 - b), relative to uniform.
     num = ok.sum()
-    for b in (cfg.importance_exponent_start, float(importance_exponent_at(cfg, sub.env_steps))):
+    exponents = {round(cfg.importance_exponent_start, 6),
+                 round(float(importance_exponent_at(cfg, sub.env_steps)), 6)}
+    for b in sorted(exponents):
       gain = (num * prob[env_idx, slot_idx]) ** (1.0 - b)
       ref = (num * prob[all_e[pick], all_s[pick]]) ** (1.0 - b)
       print(f"  at IS exponent {b:.2f}: a rewarded transition's expected gradient weight per "
