@@ -222,8 +222,8 @@ def object_model_forecast(network, params, out, batch: rb.Transition):
   batch's actions, and which transitions are object interactions (Algorithm 1, lines 6-8:
   the object model trains on those only; filler samples of weight 0 are not)."""
   is_interaction = (batch.action >= O.NUM_NAV) & (batch.weight > 0)
-  slot = jnp.clip((batch.action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, None)
-  interaction = jnp.clip((batch.action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, None)
+  slot, interaction = O.decode_interaction(batch.action)
+  slot = jnp.maximum(slot, 0)  # navigation rows are masked out by is_interaction
   forecast = network.apply(params, out.z_obj, out.relation, slot, interaction,
                            method=type(network).object_model)
   return forecast, is_interaction

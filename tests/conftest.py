@@ -104,7 +104,7 @@ def slot_of(state, idx) -> int:
 
 
 def interaction_action(slot: int, inter) -> int:
-  return O.NUM_NAV + int(slot) * O.NUM_INTERACTIONS + int(inter)
+  return int(O.interaction_action(int(slot), int(inter)))
 
 
 class Kitchen:

@@ -306,6 +306,24 @@ def test_unknown_preset_or_field():
     EnvConfig().replace(patchsize=4)
 
 
+def test_action_ids_encode_and_decode():
+  """Every flat interaction id decodes to the (slot, interaction) it was built from, the
+  ids tile [NUM_NAV, num_actions) without gaps, and the decoding is the same on Python
+  ints and traced arrays (the env, the trainer and the analysis all share it)."""
+  from roma_jax.env import objects as O
+  ids = [O.interaction_action(slot, inter)
+         for slot in range(N_MAX) for inter in range(O.NUM_INTERACTIONS)]
+  assert ids == list(range(O.NUM_NAV, PIXEL_CONFIG.num_actions))
+  for a in ids:
+    slot, inter = O.decode_interaction(a)
+    assert O.interaction_action(slot, inter) == a
+    assert 0 <= slot < N_MAX and 0 <= inter < O.NUM_INTERACTIONS
+  slots, inters = jax.jit(O.decode_interaction)(jnp.asarray(ids))
+  np.testing.assert_array_equal(slots, np.repeat(np.arange(N_MAX), O.NUM_INTERACTIONS))
+  np.testing.assert_array_equal(inters, np.tile(np.arange(O.NUM_INTERACTIONS), N_MAX))
+  assert O.decode_interaction(int(Nav.LookDown))[0] < 0  # navigation ids are not slots
+
+
 # ---------------------------------------------------------------------- symbolic path
 def test_symbolic_path_matches_pixels():
   script = [("nav", Nav.RotateLeft), ("do", I.Pickup, "Mug"), ("nav", Nav.MoveBack),

@@ -100,7 +100,7 @@ for i, seed in enumerate(seeds):
     if a < O.NUM_NAV:
       routes[f"navigation {a}"].append(n)
       continue
-    slot, kind = divmod(int(a) - O.NUM_NAV, O.NUM_INTERACTIONS)
+    slot, kind = O.decode_interaction(int(a))
     name = O.ObjType(types[idx[slot]]).name if idx[slot] >= 0 else "?"
     routes[f"{O.Interaction(kind).name} {name}"].append(n)
   for route, rows in sorted(routes.items(), key=lambda kv: -len(kv[1])):

@@ -19,13 +19,12 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from roma_jax.env.objects import NUM_INTERACTIONS, NUM_NAV
 from roma_jax.env.types import Observation, checked_replace
 
 AGENTS = ("roma", "rodqn", "gt")
 OBJECT_NORMS = ("none", "layer_norm")
 LAYER_NORM_EPS = 1e-6
-NUM_NAV = 8
-NUM_INTERACTIONS = 8
 LOC_POSITION_SCALE = 5.0   # metres: x, y, z are divided by this
 LOC_ANGLE_SCALE = 180.0    # degrees: pitch, yaw, roll are divided by this
 GT_DISTANCE_SCALE = 5.0    # metres: gt distance feature is divided by this

@@ -376,8 +376,8 @@ def step(config: EnvConfig, key, state: EnvState, action, params: EnvParams):
   # Ids outside [0, num_actions) cannot raise under jit: they are a failed no-op step.
   in_range = (action >= 0) & (action < config.num_actions)
   is_nav = action < O.NUM_NAV
-  slot = jnp.clip((action - O.NUM_NAV) // O.NUM_INTERACTIONS, 0, config.max_visible - 1)
-  inter = jnp.clip((action - O.NUM_NAV) % O.NUM_INTERACTIONS, 0, O.NUM_INTERACTIONS - 1)
+  slot, inter = O.decode_interaction(action)
+  slot = jnp.clip(slot, 0, config.max_visible - 1)
   nav_state, nav_ok = _navigate(config, params, state, action)
   int_state, int_ok = _interact(config, state, slot, inter)
   new = jax.tree.map(lambda a, b, c: jnp.where(in_range, jnp.where(is_nav, a, b), c),

@@ -76,6 +76,21 @@ class Nav(enum.IntEnum):
 NUM_NAV = len(Nav)
 NUM_INTERACTIONS = len(Interaction)
 
+
+# Flat action ids: 0..NUM_NAV-1 navigate; NUM_NAV + slot * NUM_INTERACTIONS + interaction
+# applies an interaction to a patch slot (App. D.1). Plain arithmetic, so these work on
+# Python ints, numpy arrays and traced jax arrays alike.
+def interaction_action(slot, interaction):
+  """Flat action id of `interaction` applied to patch slot `slot`."""
+  return NUM_NAV + slot * NUM_INTERACTIONS + interaction
+
+
+def decode_interaction(action):
+  """(slot, interaction) of an interaction action id; the inverse of interaction_action.
+  Navigation ids (< NUM_NAV) give a negative slot: callers mask or clip them."""
+  offset = action - NUM_NAV
+  return offset // NUM_INTERACTIONS, offset % NUM_INTERACTIONS
+
 # Liquids held by a fillable object.
 LIQUID_NONE, LIQUID_WATER, LIQUID_COFFEE = 0, 1, 2
 # Temperatures, as App. C.2's feature 14.

@@ -109,7 +109,7 @@ def oracle_action(config: EnvConfig, params: EnvParams, state: EnvState, ostate:
   here = state.visible_mask & (state.visible_idx == target) & (
       state.visible_dist <= config.interact_distance)
   act_now = jnp.any(here) & ~finished
-  interact = O.NUM_NAV + jnp.argmax(here) * O.NUM_INTERACTIONS + jnp.maximum(inter, 0)
+  interact = O.interaction_action(jnp.argmax(here), jnp.maximum(inter, 0))
 
   poses = interaction_poses(config, params, state, target)
   best, found = _best_pose(params, state, poses)
