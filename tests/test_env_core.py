@@ -16,6 +16,7 @@ from conftest import (Kitchen, PIXEL_CONFIG, STEP_PENALTY, SUCCESS_REWARD, SYM_C
                       slot_of)
 from roma_jax.env import core
 from roma_jax.env import kitchen
+from roma_jax.env import objects as O
 from roma_jax.env import tasks
 from roma_jax.env.objects import Interaction as I
 from roma_jax.env.objects import Nav
@@ -310,7 +311,6 @@ def test_action_ids_encode_and_decode():
   """Every flat interaction id decodes to the (slot, interaction) it was built from, the
   ids tile [NUM_NAV, num_actions) without gaps, and the decoding is the same on Python
   ints and traced arrays (the env, the trainer and the analysis all share it)."""
-  from roma_jax.env import objects as O
   ids = [O.interaction_action(slot, inter)
          for slot in range(N_MAX) for inter in range(O.NUM_INTERACTIONS)]
   assert ids == list(range(O.NUM_NAV, PIXEL_CONFIG.num_actions))

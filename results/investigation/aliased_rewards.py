@@ -23,10 +23,9 @@ import jax
 import numpy as np
 
 from roma_jax import replay as rb
-from roma_jax.env import objects as O
 
 sys.path.insert(0, "results/investigation")
-from run_dir import load_run  # noqa: E402
+from run_dir import finishing_action_name, load_run  # noqa: E402
 
 logdir = sys.argv[1]
 trainer, seeds, state = load_run(logdir)
@@ -36,11 +35,6 @@ fields = (objects_field, "patch_mask", "ego", "loc")
 types = np.asarray(trainer.env_params.init_objects.obj_type)
 print(f"{logdir}: agent {cfg.agent}, task {cfg.task}, compared fields {fields}")
 
-
-def route_name(action, object_index):
-  slot, kind = O.decode_interaction(int(action))
-  name = O.ObjType(types[object_index[slot]]).name if object_index[slot] >= 0 else "?"
-  return f"{O.Interaction(kind).name} {name}"
 
 
 for i, seed in enumerate(seeds):
@@ -74,7 +68,7 @@ for i, seed in enumerate(seeds):
   by_route = collections.defaultdict(lambda: [0, 0, 0])  # rewarded, with a twin, twins
   for k, rows in rewarded_keys.items():
     e, s = env_idx[rows[0]], slot_idx[rows[0]]
-    r = by_route[route_name(k[1], object_index[e, s])]
+    r = by_route[finishing_action_name(types, k[1], object_index[e, s])]
     r[0] += len(rows)
     r[1] += len(rows) if twins[k] else 0
     r[2] += twins[k]

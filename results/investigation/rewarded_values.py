@@ -19,11 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from roma_jax import replay as rb
-from roma_jax.env import objects as O
 from roma_jax.train import importance_exponent_at, valid_action_mask
 
 sys.path.insert(0, "results/investigation")
-from run_dir import load_run  # noqa: E402
+from run_dir import finishing_action_name, load_run  # noqa: E402
 
 CHUNK = 64
 
@@ -97,12 +96,7 @@ for i, seed in enumerate(seeds):
   object_index = np.asarray(buf.frames.object_index)[env_idx, slot_idx]
   routes = collections.defaultdict(list)
   for n, (a, idx) in enumerate(zip(action, object_index)):
-    if a < O.NUM_NAV:
-      routes[f"navigation {a}"].append(n)
-      continue
-    slot, kind = O.decode_interaction(int(a))
-    name = O.ObjType(types[idx[slot]]).name if idx[slot] >= 0 else "?"
-    routes[f"{O.Interaction(kind).name} {name}"].append(n)
+    routes[finishing_action_name(types, a, idx)].append(n)
   for route, rows in sorted(routes.items(), key=lambda kv: -len(kv[1])):
     rows = np.asarray(rows)
     print(f"    finishing action {route:22s}: {len(rows):4d}, Q(s,a) mean "

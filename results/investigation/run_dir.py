@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 
 from roma_jax import checkpoint, train
+from roma_jax.env import objects as O
 
 
 def load_run(logdir):
@@ -15,3 +16,13 @@ def load_run(logdir):
   keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
   state = checkpoint.restore(f"{logdir}/checkpoint.msgpack", jax.jit(jax.vmap(trainer.init))(keys))
   return trainer, seeds, state
+
+
+def finishing_action_name(obj_types, action, object_index) -> str:
+  """"<Interaction> <ObjType>" of an interaction action, read through the frame's patch
+  slots (object_index [N]) and the table of object types; "navigation <id>" otherwise."""
+  if int(action) < O.NUM_NAV:
+    return f"navigation {int(action)}"
+  slot, kind = O.decode_interaction(int(action))
+  name = O.ObjType(obj_types[object_index[slot]]).name if object_index[slot] >= 0 else "?"
+  return f"{O.Interaction(kind).name} {name}"

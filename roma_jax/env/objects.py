@@ -91,6 +91,7 @@ def decode_interaction(action):
   offset = action - NUM_NAV
   return offset // NUM_INTERACTIONS, offset % NUM_INTERACTIONS
 
+
 # Liquids held by a fillable object.
 LIQUID_NONE, LIQUID_WATER, LIQUID_COFFEE = 0, 1, 2
 # Temperatures, as App. C.2's feature 14.
