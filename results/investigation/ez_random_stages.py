@@ -17,7 +17,8 @@ from roma_jax.train import valid_action_mask
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from random_stages import STAGES, STEPS, stages  # noqa: E402
 
-POLICIES = (("uniform, 1 step", None), ("zeta(2), cap 10, nav", (2.0, 10, False)),
+# (mu, cap, repeat interactions too); cap 1 is epsilon-greedy's one-step uniform action.
+POLICIES = (("uniform, 1 step", (2.0, 1, False)), ("zeta(2), cap 10, nav", (2.0, 10, False)),
             ("zeta(2), cap 10, all", (2.0, 10, True)), ("zeta(2), cap 50, nav", (2.0, 50, False)),
             ("zeta(1.5), cap 10, nav", (1.5, 10, False)))
 
@@ -36,16 +37,13 @@ def episode(key, params, env, kinds, receptacle, policy):
     k1, k2, k3 = jax.random.split(k, 3)
     valid = valid_action_mask(obs.patch_mask)
     fresh = jax.random.categorical(k1, jnp.where(valid, 0.0, -jnp.inf))
-    if policy is None:
-      a, rep_left = fresh, jnp.int32(0)
-    else:
-      mu, cap, repeat_all = policy
-      keep = (rep_left > 0) & valid[rep_action]
-      a = jnp.where(keep, rep_action, fresh)
-      n = sample_zeta_duration(k3, mu, cap)
-      repeatable = repeat_all | (fresh < O.NUM_NAV)
-      rep_left = jnp.where(keep, rep_left - 1, jnp.where(repeatable, n - 1, 0))
-      rep_action = a
+    mu, cap, repeat_all = policy
+    keep = (rep_left > 0) & valid[rep_action]
+    a = jnp.where(keep, rep_action, fresh)
+    n = sample_zeta_duration(k3, mu, cap)
+    repeatable = repeat_all | (fresh < O.NUM_NAV)
+    rep_left = jnp.where(keep, rep_left - 1, jnp.where(repeatable, n - 1, 0))
+    rep_action = a
     st2, ts = env.step(k2, st, a, params)
     h, p = stages(st2.objects, kinds, receptacle)
     alive = ~done
