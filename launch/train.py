@@ -75,12 +75,18 @@ flags.DEFINE_string("object_norm", None, "Beyond the paper: normalise the object
 flags.DEFINE_string("model_kernel", None, "eq. 14's kernel: dot (the paper's) or cosine "
                     "(unit vectors, App. C.2; wants a larger --model_tau, e.g. 0.1).")
 
+flags.DEFINE_float("curiosity_scale", None, "Beyond the paper (its sec. 6 idea): intrinsic "
+                   "reward scale x the object model's worst forecast error "
+                   "1 - cos(F, z_+) of an interaction, added in the DQN target (roma, "
+                   "n_step 1; default 0, off).")
+
 _OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
               "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
               "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init",
               "n_step", "prioritized_replay", "priority_exponent", "importance_exponent_start",
-              "importance_exponent_end", "object_norm", "model_kernel")
+              "importance_exponent_end", "object_norm", "model_kernel",
+              "curiosity_scale")
 
 
 def config_from_flags():

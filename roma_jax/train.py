@@ -99,6 +99,16 @@ class TrainConfig:
   # object encodings read by the attention and the Q heads; the object model keeps the raw
   # ones (networks.NetworkConfig.object_norm). "none" is the paper's network.
   object_norm: str = "none"
+  # Beyond the paper, its sec. 6 suggestion (curiosity from ROMA's forward model; Pathak
+  # et al. 2017): an intrinsic reward curiosity_scale * max_i (1 - cos(F^i, z_+^i)) added
+  # to r_t in eq. 1's target: the object model's worst forecast error (eq. 8's F against
+  # eq. 13's positive) over the transition's slots, from the current params at update time
+  # (so it fades as the model learns), held out of the gradient. Not eq. 12's loss itself:
+  # its value mostly counts look-alike negatives in the batch (learning.md sec. 25). Only
+  # object interactions have a forecast, so navigation gets none; the max, not the sum, so
+  # more objects in view do not pay more. roma only, one-step target; evaluation reports
+  # task success alone. 0 = off.
+  curiosity_scale: float = 0.0
 
   @property
   def samples_per_step(self) -> int:
@@ -142,6 +152,14 @@ class TrainConfig:
     if self.model_kernel not in objectives.MODEL_KERNELS:
       raise ValueError(f"Unknown model_kernel {self.model_kernel!r}; valid: "
                        f"{', '.join(objectives.MODEL_KERNELS)}")
+    if not (math.isfinite(self.curiosity_scale) and self.curiosity_scale >= 0.0):
+      raise ValueError(f"curiosity_scale must be >= 0, got {self.curiosity_scale}")
+    if self.curiosity_scale > 0.0 and self.agent != "roma":
+      raise ValueError(f"curiosity_scale > 0 needs the object model: agent 'roma', got "
+                       f"{self.agent!r}")
+    if self.curiosity_scale > 0.0 and self.n_step != 1:
+      raise ValueError(f"curiosity_scale > 0 needs the one-step target (n_step=1), got "
+                       f"n_step={self.n_step}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -245,10 +263,32 @@ def make_loss(config: TrainConfig, network):
   def loss_fn(params, target_params, batch: rb.Transition, key):
     out = network.apply(params, batch.obs)
     out_next = network.apply(params, batch.next_obs)          # Double-Q argmax and z_{t+1}
+    model_metrics = {}  # reported after dqn_loss and q_mean, the metrics.csv column order
+    if config.agent == "roma":
+      forecast, is_interaction = object_model_forecast(network, params, out, batch)
+      model_loss, model_aux = objectives.contrastive_object_loss(
+          forecast, out.z_obj, out_next.z_obj, out.mask,
+          out_next.mask & (batch.weight > 0)[:, None],  # filler samples give no negatives
+          is_interaction, key,
+          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives,
+          weights=batch.weight,  # prioritized replay: IS-weighted, as L_DQN is
+          kernel=config.model_kernel)
+      model_metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
+                           positive_cosine=model_aux["positive_cosine"],
+                           **positive_match_rates(model_aux["positive_index"],
+                                                  batch.obs.object_index,
+                                                  batch.next_obs.object_index))
+    reward = batch.reward
+    if config.curiosity_scale > 0.0:  # beyond the paper (sec. 6): see TrainConfig
+      intrinsic = config.curiosity_scale * jax.lax.stop_gradient(
+          jnp.max(model_aux["forecast_error"], axis=-1))        # 0 off interactions
+      reward = reward + intrinsic
+      model_metrics["intrinsic_reward"] = (jnp.sum(intrinsic * batch.weight)
+                                           / jnp.maximum(jnp.sum(batch.weight), 1.0))
     if config.n_step == 1:                                    # eq. 1
       out_target = network.apply(target_params, batch.next_obs)
       dqn_loss, dqn_aux = objectives.double_dqn_loss(
-          out.q, out_next.q, out_target.q, batch.action, batch.reward, batch.terminated,
+          out.q, out_next.q, out_target.q, batch.action, reward, batch.terminated,
           config.gamma, weights=batch.weight)
     else:  # n-step Double DQN: the same target, bootstrapped from s_{t+L}
       target = batch.multi_step
@@ -259,22 +299,10 @@ def make_loss(config: TrainConfig, network):
           target.terminated, target.discount, weights=batch.weight)
     q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
     metrics = dict(dqn_loss=dqn_loss, q_mean=jnp.sum(q_taken * batch.weight)
-                   / jnp.maximum(jnp.sum(batch.weight), 1.0))
+                   / jnp.maximum(jnp.sum(batch.weight), 1.0), **model_metrics)
     loss = dqn_loss
     if config.agent == "roma":
-      forecast, is_interaction = object_model_forecast(network, params, out, batch)
-      model_loss, model_aux = objectives.contrastive_object_loss(
-          forecast, out.z_obj, out_next.z_obj, out.mask,
-          out_next.mask & (batch.weight > 0)[:, None],  # filler samples give no negatives
-          is_interaction, key,
-          tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives,
-          weights=batch.weight,  # prioritized replay: IS-weighted, as L_DQN is
-          kernel=config.model_kernel)
       loss = loss + config.model_beta * model_loss              # eq. 9
-      metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
-                     positive_cosine=model_aux["positive_cosine"],
-                     **positive_match_rates(model_aux["positive_index"], batch.obs.object_index,
-                                            batch.next_obs.object_index))
     return loss, (metrics, dqn_aux["td_error"])
 
   return loss_fn
@@ -417,7 +445,10 @@ def make_train(config: TrainConfig):
     # so the loop never copies it.
     learner = (state.params, state.target_params, state.opt_state, state.key,
                state.buffer.priority, state.buffer.max_priority)
-    importance_exponent = importance_exponent_at(config, state.env_steps)
+    # Uniform replay never reads it: leave total_steps out of that graph, so runs that
+    # differ only in their length share one compilation (and the XLA compilation cache).
+    importance_exponent = (importance_exponent_at(config, state.env_steps)
+                           if config.prioritized_replay else jnp.float32(1.0))
     learner, metrics = jax.lax.scan(
         functools.partial(update, state.buffer, importance_exponent), learner, None,
         length=config.updates_per_collect)
@@ -442,9 +473,11 @@ def make_train(config: TrainConfig):
   # ------------------------------------------------------------------ evaluation
   eval_steps = -(-config.eval_frames // n)
 
-  def evaluate(state: TrainState, key) -> dict:
-    """Section 5.2: eval_frames frames at epsilon 0.1 from fresh episodes; success rate =
-    completed / finished episodes, return = mean return of finished episodes."""
+  def evaluate(state: TrainState, key, epsilon=None) -> dict:
+    """Section 5.2: eval_frames frames at epsilon 0.1 (config.eval_epsilon, or `epsilon`:
+    1.0 gives the random policy's rates) from fresh episodes; success rate = completed /
+    finished episodes, return = mean return of finished episodes."""
+    epsilon = config.eval_epsilon if epsilon is None else epsilon
     k_reset, key = jax.random.split(key)
     env_state, ts = v_reset(jax.random.split(k_reset, n), env_params)
 
@@ -452,7 +485,7 @@ def make_train(config: TrainConfig):
       env_state, obs, key, ret, stats = carry
       key, k_act, k_env = jax.random.split(key, 3)
       q = network.apply(state.params, obs).q
-      actions = epsilon_greedy(k_act, q, obs.patch_mask, config.eval_epsilon)
+      actions = epsilon_greedy(k_act, q, obs.patch_mask, epsilon)
       env_state, ts, is_reset = v_step(jax.random.split(k_env, n), env_state, actions, env_params)
       ret = ret + jnp.where(is_reset, 0.0, ts.reward)
       done = (ts.terminated | ts.truncated) & ~is_reset

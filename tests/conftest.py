@@ -5,7 +5,11 @@ the task's `EnvParams` as a traced argument, so all tasks share one compilation.
 """
 from __future__ import annotations
 
+import atexit
 import functools
+import os
+import shutil
+import tempfile
 import types
 
 import chex
@@ -13,6 +17,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+# One persistent XLA compilation cache per test session: tests (and the launcher and
+# experiment subprocesses, through the environment) that build the same small config
+# compile it once instead of once per make_train. A fresh directory each session unless
+# JAX_COMPILATION_CACHE_DIR is set, so no result depends on an earlier session.
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+  _cache_dir = tempfile.mkdtemp(prefix="roma_jax_test_xla_cache_")
+  atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
+  os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache_dir
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 from roma_jax.env import core
 from roma_jax.env import kitchen

@@ -136,6 +136,43 @@ def test_model_kernel_reaches_the_object_model_loss(trainer):
   np.testing.assert_allclose(m_cos["dqn_loss"], m_dot["dqn_loss"], rtol=1e-6)
 
 
+def test_curiosity_adds_the_object_model_surprise_to_the_reward(trainer):
+  # The intrinsic reward is scale x the largest forecast error 1 - cos(F, z_+) over each
+  # transition's slots (0 off interactions): the curious loss equals the plain DQN loss on
+  # the batch with that reward added, and the object-model loss is unchanged.
+  state, _ = jax.jit(trainer.train_step)(jax.jit(trainer.init)(jax.random.key(4)))
+  batch = rb.replay_sample(state.buffer, jax.random.key(1), 32)
+  assert int(jnp.sum(batch.action >= train.O.NUM_NAV)) >= 2  # interactions to be curious about
+  scale = 0.5
+  curious = train.make_train(TINY.replace(curiosity_scale=scale))
+  loss = lambda tr, b: tr.loss(state.params, state.target_params, b, jax.random.key(2))[1]
+  (m_plain, _), (m_curious, td_curious) = loss(trainer, batch), loss(curious, batch)
+  out, out_next = (trainer.network.apply(state.params, o) for o in (batch.obs, batch.next_obs))
+  F, is_interaction = train.object_model_forecast(trainer.network, state.params, out, batch)
+  _, aux = train.objectives.contrastive_object_loss(
+      F, out.z_obj, out_next.z_obj, out.mask, out_next.mask & (batch.weight > 0)[:, None],
+      is_interaction, jax.random.key(2), tau=TINY.model_tau, clip=TINY.model_clip,
+      num_negatives=TINY.model_negatives, weights=batch.weight)
+  positive = np.take_along_axis(np.asarray(out_next.z_obj),
+                                np.maximum(np.asarray(aux["positive_index"]), 0)[..., None], 1)
+  unit = lambda x: x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-8)
+  error = 1.0 - np.sum(unit(np.asarray(F)) * unit(positive), axis=-1)
+  anchor = np.asarray(aux["positive_index"]) >= 0
+  intrinsic = scale * np.max(np.where(anchor, error, 0.0), axis=-1)
+  navigation = ~np.asarray(is_interaction)
+  np.testing.assert_array_equal(intrinsic[navigation], 0.0)
+  assert (intrinsic[~navigation] > 0).all()
+  weight = np.asarray(batch.weight)
+  np.testing.assert_allclose(m_curious["intrinsic_reward"],
+                             np.sum(intrinsic * weight) / max(np.sum(weight), 1.0), rtol=1e-5)
+  (m_shifted, td_shifted) = loss(trainer, batch.replace(reward=batch.reward + intrinsic))
+  np.testing.assert_allclose(m_curious["dqn_loss"], m_shifted["dqn_loss"], rtol=1e-5)
+  np.testing.assert_allclose(td_curious, td_shifted, rtol=1e-5, atol=1e-6)
+  assert not np.isclose(float(m_curious["dqn_loss"]), float(m_plain["dqn_loss"]), rtol=1e-4)
+  np.testing.assert_allclose(m_curious["model_loss"], m_plain["model_loss"], rtol=1e-6)
+  assert "intrinsic_reward" not in m_plain
+
+
 def test_seeds_diverge_and_match_single_runs(trainer, vmapped):
   init_v, step_v = vmapped
   state = init_v(_seeds(0, 1))
@@ -206,6 +243,12 @@ def test_bad_config_values():
     TINY.replace(object_norm="l2").validate()
   with pytest.raises(ValueError, match="Unknown model_kernel 'l1'; valid: dot, cosine"):
     TINY.replace(model_kernel="l1").validate()
+  with pytest.raises(ValueError, match="curiosity_scale must be >= 0"):
+    TINY.replace(curiosity_scale=-0.1).validate()
+  with pytest.raises(ValueError, match="needs the object model: agent 'roma', got 'gt'"):
+    TINY.replace(agent="gt", curiosity_scale=0.1).validate()
+  with pytest.raises(ValueError, match="needs the one-step target"):
+    TINY.replace(curiosity_scale=0.1, n_step=3).validate()
 
 
 def test_oracle_episodes_act_in_training_only():
@@ -297,6 +340,7 @@ def test_launcher_writes_metrics_and_resume_matches(tmp_path):
     (["--num_seeds=0"], "num_seeds"),
     (["--object_norm=l2"], "layer_norm"),
     (["--model_kernel=l1"], "cosine"),
+    (["--agent=gt", "--curiosity_scale=0.1"], "needs the object model"),
 ])
 def test_launcher_rejects_bad_flags(args, message, tmp_path):
   out = subprocess.run([sys.executable, "-m", "launch.train", f"--logdir={tmp_path}"] + args,
@@ -367,12 +411,13 @@ def test_training_lifts_success_above_random_on_an_nt_task():
   keys = jax.vmap(jax.random.key)(jnp.arange(2, dtype=jnp.uint32))
   eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
   state = jax.jit(jax.vmap(trainer.init))(keys)
-  random_policy = jax.jit(jax.vmap(train.make_train(config.replace(eval_epsilon=1.0)).evaluate))
-  random_rate = float(jnp.mean(random_policy(state, eval_keys)["success_rate"]))
+  # One compilation for both: epsilon 1 (the random policy) and the protocol's 0.1.
+  evaluate = jax.jit(jax.vmap(trainer.evaluate, in_axes=(0, 0, None)))
+  random_rate = float(jnp.mean(evaluate(state, eval_keys, jnp.float32(1.0))["success_rate"]))
   step = jax.jit(jax.vmap(trainer.train_step), donate_argnums=0)
   for _ in range(config.num_train_steps):
     state, _ = step(state)
-  trained = jax.jit(jax.vmap(trainer.evaluate))(state, eval_keys)["success_rate"]
+  trained = evaluate(state, eval_keys, jnp.float32(config.eval_epsilon))["success_rate"]
   trained_rate = float(jnp.mean(trained))
   print(f"success rate: random {random_rate:.3f}, trained {trained_rate:.3f} (per seed "
         f"{np.asarray(trained).round(3).tolist()})")

@@ -108,7 +108,8 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   aux: num_anchors, positive_cosine (mean over anchors), positive_index [B, N] (next
   slot chosen as z_+, -1 where no anchor), negative_index [B, N, K] (flat indices into
   the B * N next-step pool), clip_fraction (share of anchor scores s_k above the clip),
-  per_anchor_loss [B, N] (0 where no anchor), scores [B, N, K] (s_k before the clip, for
+  per_anchor_loss [B, N] (0 where no anchor), forecast_error [B, N] (1 - cos(F, z_+) at
+  anchors, 0 elsewhere; held out of the gradient), scores [B, N, K] (s_k before the clip, for
   analysis; meaningful at anchors only).
   """
   if kernel not in MODEL_KERNELS:
@@ -130,8 +131,12 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
         key, mask_next, positive_index, num_negatives)
   else:
     has_negatives = jnp.broadcast_to(jnp.sum(mask_next) > 1, (batch, slots))
+  unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), COSINE_EPS)
+  # The forecast's own error, 1 - cos(F, z_+), whatever the kernel: it does not depend on
+  # the negatives drawn (for analysis and curiosity; no gradient is meant to flow from it).
+  forecast_error = 1.0 - jnp.sum(
+      unit(F) * unit(jnp.take_along_axis(z_next, positive_index[..., None], axis=1)), -1)
   if kernel == "cosine":  # after the positives' choice, which is cosine already (sec. 4.2)
-    unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), COSINE_EPS)
     F, z_next = unit(F), unit(z_next)
   pool = z_next.reshape(batch * slots, dim)
   # The positive keeps its gradient: only its index was chosen without one.
@@ -166,6 +171,7 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
                                       clipped, False).astype(jnp.float32))
       / jnp.maximum(count * negative_index.shape[-1], 1.0),
       per_anchor_loss=jnp.where(anchor, per_anchor, 0.0),
+      forecast_error=jax.lax.stop_gradient(jnp.where(anchor, forecast_error, 0.0)),
       scores=raw_scores,
   )
   return loss, aux
