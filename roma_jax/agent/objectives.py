@@ -132,15 +132,14 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   else:
     has_negatives = jnp.broadcast_to(jnp.sum(mask_next) > 1, (batch, slots))
   unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), COSINE_EPS)
-  # The forecast's own error, 1 - cos(F, z_+), whatever the kernel: it does not depend on
-  # the negatives drawn (for analysis and curiosity; no gradient is meant to flow from it).
-  forecast_error = 1.0 - jnp.sum(
-      unit(F) * unit(jnp.take_along_axis(z_next, positive_index[..., None], axis=1)), -1)
-  if kernel == "cosine":  # after the positives' choice, which is cosine already (sec. 4.2)
-    F, z_next = unit(F), unit(z_next)
-  pool = z_next.reshape(batch * slots, dim)
   # The positive keeps its gradient: only its index was chosen without one.
   z_positive = jnp.take_along_axis(z_next, positive_index[..., None], axis=1)  # [B, N, D]
+  # The forecast's own error, 1 - cos(F, z_+), whatever the kernel: it does not depend on
+  # the negatives drawn (for analysis and curiosity; no gradient is meant to flow from it).
+  forecast_error = 1.0 - jnp.sum(unit(F) * unit(z_positive), -1)
+  if kernel == "cosine":  # after the positives' choice, which is cosine already (sec. 4.2)
+    F, z_next, z_positive = unit(F), unit(z_next), unit(z_positive)
+  pool = z_next.reshape(batch * slots, dim)
   positive_logit = jnp.sum(F * z_positive, axis=-1)                        # F.z_+
   negative_logit = jnp.einsum("bnd,bnkd->bnk", F, pool[negative_index])    # F.z_k^-
   scores = (negative_logit - positive_logit[..., None]) / tau              # s_k (eq. 14)
