@@ -22,9 +22,11 @@ from typing import Callable, Sequence
 
 AGENTS = ("roma", "rodqn", "gt")  # == roma_jax.agent.networks.AGENTS (no jax import here)
 # grad_norm: the mean global gradient norm before the clip over the last collection's
-# updates (compare it with max_grad_norm). Files written before it existed lack the column.
+# updates (compare it with max_grad_norm). intrinsic_reward: the mean curiosity bonus
+# per replayed sample over those updates (TrainConfig.curiosity_scale; NaN when it is off).
+# Files written before a column existed lack it (a resumed run fills it with "").
 CSV_COLUMNS = ("env_steps", "seed", "success_rate", "return", "loss", "dqn_loss", "model_loss",
-               "grad_norm", "epsilon", "train_success_rate", "train_return", "updates",
+               "grad_norm", "intrinsic_reward", "epsilon", "train_success_rate", "train_return", "updates",
                "wall_s")
 
 
@@ -160,6 +162,7 @@ def run_training(config, seeds: Sequence[int], logdir: str, *, resume: bool = Fa
                        loss=m.get("loss", float("nan")), dqn_loss=m.get("dqn_loss", float("nan")),
                        model_loss=m.get("model_loss", float("nan")),
                        grad_norm=m.get("grad_norm", float("nan")),
+                       intrinsic_reward=m.get("intrinsic_reward", float("nan")),
                        epsilon=m.get("epsilon", 1.0),
                        train_success_rate=m.get("train_success_rate", float("nan")),
                        train_return=m.get("train_return", float("nan")),

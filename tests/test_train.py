@@ -323,6 +323,7 @@ def test_launcher_writes_metrics_and_resume_matches(tmp_path):
   # The pre-clip gradient norm is logged once there were updates (none before: NaN).
   assert all(np.isnan(float(r["grad_norm"])) for r in rows[:2])
   assert all(np.isfinite(float(r["grad_norm"])) and float(r["grad_norm"]) > 0 for r in rows[2:])
+  assert all(np.isnan(float(r["intrinsic_reward"])) for r in rows)  # curiosity is off
   # A run stopped half way and resumed ends exactly like the uninterrupted one.
   part = str(tmp_path / "part")
   _run_launcher(logdir=part, total_steps=32, num_seeds=2, **_LAUNCH_FLAGS)
@@ -331,6 +332,28 @@ def test_launcher_writes_metrics_and_resume_matches(tmp_path):
   assert drop_wall(_rows(part)) == drop_wall(rows)
   assert (open(os.path.join(part, "checkpoint.msgpack"), "rb").read()
           == open(os.path.join(full, "checkpoint.msgpack"), "rb").read())
+
+
+def test_resumed_metrics_log_keeps_rows_written_before_a_column_existed(tmp_path):
+  # A metrics.csv from before grad_norm and intrinsic_reward existed: resuming keeps its
+  # rows up to the checkpoint (blank in the new columns) under the current header.
+  from launch.runner import CSV_COLUMNS, MetricsLog
+  old_columns = [c for c in CSV_COLUMNS if c not in ("grad_norm", "intrinsic_reward")]
+  path = tmp_path / "metrics.csv"
+  with open(path, "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=old_columns)
+    w.writeheader()
+    for steps in (0, 32, 64):
+      w.writerow(dict.fromkeys(old_columns, "0.5") | {"env_steps": steps})
+  log = MetricsLog(str(path), resume_from_steps=32)
+  log.append([dict.fromkeys(CSV_COLUMNS, "0.25") | {"env_steps": 64}])
+  with open(path) as f:
+    reader = csv.DictReader(f)
+    rows = list(reader)
+  assert tuple(reader.fieldnames) == CSV_COLUMNS
+  assert [int(r["env_steps"]) for r in rows] == [0, 32, 64]
+  assert [r["intrinsic_reward"] for r in rows] == ["", "", "0.25"]
+  assert rows[1]["success_rate"] == "0.5" and rows[2]["success_rate"] == "0.25"
 
 
 @pytest.mark.parametrize("args, message", [
