@@ -31,6 +31,25 @@ jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
+# What the cache gives, by JAX's own accounting: hits in this process and the compile
+# time they saved (each hit's original compile time less its retrieval; writing entries
+# is not counted). The terminal summary adds up the xdist workers' figures.
+_CACHE_STATS = {"hits": 0, "saved_s": 0.0}
+
+
+def _count_cache_hit(event, **kwargs):
+  if event == "/jax/compilation_cache/cache_hits":
+    _CACHE_STATS["hits"] += 1
+
+
+def _count_saved_time(event, duration, **kwargs):
+  if event == "/jax/compilation_cache/compile_time_saved_sec":
+    _CACHE_STATS["saved_s"] += duration
+
+
+jax.monitoring.register_event_listener(_count_cache_hit)
+jax.monitoring.register_event_duration_secs_listener(_count_saved_time)
+
 from roma_jax.env import core
 from roma_jax.env import kitchen
 from roma_jax.env import objects as O
@@ -212,6 +231,31 @@ def assert_trees_match(a, b, atol: float = 1e-5):
       np.testing.assert_allclose(x, y, atol=atol, rtol=0, err_msg=str(path[0]))
     else:
       np.testing.assert_array_equal(x, y, err_msg=str(path[0]))
+
+
+def pytest_sessionfinish(session):
+  if hasattr(session.config, "workeroutput"):  # an xdist worker: report to the controller
+    session.config.workeroutput["compilation_cache"] = dict(_CACHE_STATS)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+  stats = getattr(node, "workeroutput", {}).get("compilation_cache")
+  if stats:
+    _CACHE_STATS["hits"] += stats["hits"]
+    _CACHE_STATS["saved_s"] += stats["saved_s"]
+
+
+def pytest_terminal_summary(terminalreporter):
+  terminalreporter.write_line(
+      f"XLA compilation cache: {_CACHE_STATS['hits']} hits, saving "
+      f"{_CACHE_STATS['saved_s']:.1f} s of compile time (tests in subprocesses not counted)")
+
+
+def pytest_collection_modifyitems(config, items):
+  """Tests marked long_running go first (stable order otherwise): under pytest-xdist's
+  two workers (setup.cfg) a long test started last would run alone at the end."""
+  items.sort(key=lambda item: item.get_closest_marker("long_running") is None)
 
 
 def run_absl_main(module, **flag_values):

@@ -251,6 +251,7 @@ def test_bad_config_values():
     TINY.replace(curiosity_scale=0.1, n_step=3).validate()
 
 
+@pytest.mark.long_running
 def test_oracle_episodes_act_in_training_only():
   # All training episodes follow the scripted oracle: every one that ends succeeds (the
   # oracle needs <= 18 steps on the NT tasks, the limit is 40), the agent's own count is 0,
@@ -311,6 +312,7 @@ def _rows(logdir):
     return list(csv.DictReader(f))
 
 
+@pytest.mark.long_running
 def test_launcher_writes_metrics_and_resume_matches(tmp_path):
   full = str(tmp_path / "full")
   _run_launcher(logdir=full, total_steps=64, num_seeds=2, **_LAUNCH_FLAGS)
@@ -395,6 +397,7 @@ print("SHARDED_OK")
 """
 
 
+@pytest.mark.long_running
 def test_seed_axis_shards_over_devices():
   """With 2 (forced host) devices the seed axis is split across them, same results."""
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
@@ -419,6 +422,7 @@ def test_positive_match_rates_use_object_indices():
 
 
 
+@pytest.mark.long_running
 def test_training_lifts_success_above_random_on_an_nt_task():
   """Behaviour: the gt agent learns toast_bread_nt (no transport) within 50K samples,
   well above the random policy's success rate; both are measured here.
