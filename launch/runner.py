@@ -26,8 +26,8 @@ AGENTS = ("roma", "rodqn", "gt")  # == roma_jax.agent.networks.AGENTS (no jax im
 # per replayed sample over those updates (TrainConfig.curiosity_scale; NaN when it is off).
 # Files written before a column existed lack it (a resumed run fills it with "").
 CSV_COLUMNS = ("env_steps", "seed", "success_rate", "return", "loss", "dqn_loss", "model_loss",
-               "grad_norm", "intrinsic_reward", "epsilon", "train_success_rate", "train_return", "updates",
-               "wall_s")
+               "grad_norm", "intrinsic_reward", "epsilon", "train_success_rate",
+               "train_return", "updates", "wall_s")
 
 
 class RunSetupError(ValueError):
