@@ -51,6 +51,12 @@ def _rows(path):
     return list(csv.DictReader(f))
 
 
+def _on_the_sweep_worker(test):
+  """The sweep's tests keep to one xdist worker, so it builds the sweep once, and start
+  early (long_running)."""
+  return pytest.mark.xdist_group("sweep")(pytest.mark.long_running(test))
+
+
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
   """One finished sweep, compiled once; tests that change it work on a copy."""
@@ -65,8 +71,7 @@ def _results(root, seed):
   return base + ".csv", base + ".json"
 
 
-@pytest.mark.long_running
-@pytest.mark.xdist_group("sweep")  # one worker builds the sweep once
+@_on_the_sweep_worker
 def test_sweep_writes_per_seed_results(sweep):
   root, stdout = sweep
   assert "=== run 1/1: make_coffee_nt / gt, seeds 0-1 (run)" in stdout
@@ -89,8 +94,7 @@ def test_sweep_writes_per_seed_results(sweep):
   assert not [p for p in os.listdir(os.path.dirname(csv_path)) if p.endswith(".tmp")]
 
 
-@pytest.mark.long_running
-@pytest.mark.xdist_group("sweep")  # one worker builds the sweep once
+@_on_the_sweep_worker
 def test_rerun_skips_everything(sweep):
   root, _ = sweep
   before = _snapshot(root)
@@ -101,8 +105,7 @@ def test_rerun_skips_everything(sweep):
   assert _snapshot(root) == before  # nothing rewritten, not even touched
 
 
-@pytest.mark.long_running
-@pytest.mark.xdist_group("sweep")  # one worker builds the sweep once
+@_on_the_sweep_worker
 def test_other_config_stops_and_leaves_files(sweep):
   root, _ = sweep
   before = _snapshot(root)
@@ -116,8 +119,7 @@ def test_other_config_stops_and_leaves_files(sweep):
   assert _snapshot(root) == before
 
 
-@pytest.mark.long_running
-@pytest.mark.xdist_group("sweep")  # one worker builds the sweep once
+@_on_the_sweep_worker
 def test_interrupted_split_resumes_only_missing_seed(sweep, tmp_path):
   """A sweep stopped after writing seed 0's files but before seed 1's json."""
   root = tmp_path / "copy"
@@ -136,8 +138,7 @@ def test_interrupted_split_resumes_only_missing_seed(sweep, tmp_path):
   assert {p: v for p, v in _snapshot(root).items() if "seed_0" in p} == seed0
 
 
-@pytest.mark.long_running
-@pytest.mark.xdist_group("sweep")  # one worker builds the sweep once
+@_on_the_sweep_worker
 def test_unfinished_run_resumes_from_checkpoint(sweep, tmp_path):
   """More --total_steps: the finished 64-step run continues from its checkpoint."""
   root = tmp_path / "copy"
