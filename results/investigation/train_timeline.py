@@ -1,0 +1,50 @@
+"""When the reward starts to come: per seed, the logged training success and evaluation
+success at each evaluation point, from one or more run dirs' metrics.csv.
+
+Each logged collection is 5,000 samples from 10 parallel agents (about 10 episodes), so
+its train_success_rate is the share of those episodes that finished the task. Reads only
+the CSV files (no checkpoint), so it works on runs still in progress.
+
+Usage: python results/investigation/train_timeline.py <logdir> [<logdir> ...]
+"""
+import csv, math, os, sys
+
+
+def main(logdirs):
+  table = {}  # env_steps -> {seed: (train_success, eval_success, grad_norm)}
+  seeds = []
+  for logdir in logdirs:
+    with open(os.path.join(logdir, "metrics.csv")) as f:
+      for row in csv.DictReader(f):
+        seed = int(row["seed"])
+        if seed not in seeds:
+          seeds.append(seed)
+        table.setdefault(int(row["env_steps"]), {})[seed] = (
+            float(row["train_success_rate"]), float(row["success_rate"]),
+            float(row["grad_norm"]))
+  fmt = lambda x: "  -" if math.isnan(x) else f"{x:.2f}"
+  print("train success / eval success / pre-clip grad norm, per seed")
+  print("env_steps  " + "  ".join(f"seed {s:<14}" for s in seeds))
+  for steps in sorted(table):
+    cells = []
+    for s in seeds:
+      if s in table[steps]:
+        tr, ev, gn = table[steps][s]
+        cells.append(f"{fmt(tr)} / {fmt(ev)} / {fmt(gn):>5}")
+      else:
+        cells.append(" " * 19)
+    print(f"{steps:>9}  " + "  ".join(cells))
+  # The first evaluation point from which every later logged collection had a success.
+  for s in seeds:
+    points = sorted(k for k in table if s in table[k] and not math.isnan(table[k][s][0]))
+    first = next((p for i, p in enumerate(points)
+                  if all(table[q][s][0] > 0 for q in points[i:])), None)
+    n = sum(table[p][s][0] > 0 for p in points)
+    print(f"seed {s}: {n} of {len(points)} logged collections had a training success; "
+          f"a success in every logged collection from {first if first is not None else 'never'}")
+
+
+if __name__ == "__main__":
+  if len(sys.argv) < 2:
+    sys.exit(__doc__)
+  main(sys.argv[1:])
