@@ -34,14 +34,20 @@ def main(logdirs):
       else:
         cells.append(" " * 19)
     print(f"{steps:>9}  " + "  ".join(cells))
-  # The first evaluation point from which every later logged collection had a success.
+  # The first evaluation point from which every later logged collection had a success:
+  # walk back from the end while the collections succeed.
   for s in seeds:
     points = sorted(k for k in table if s in table[k] and not math.isnan(table[k][s][0]))
-    first = next((p for i, p in enumerate(points)
-                  if all(table[q][s][0] > 0 for q in points[i:])), None)
-    n = sum(table[p][s][0] > 0 for p in points)
-    print(f"seed {s}: {n} of {len(points)} logged collections had a training success; "
-          f"a success in every logged collection from {first if first is not None else 'never'}")
+    succeeded = [table[p][s][0] > 0 for p in points]
+    first = None
+    for p, ok in zip(reversed(points), reversed(succeeded)):
+      if not ok:
+        break
+      first = p
+    streak = (f"a success in every logged collection from {first} on" if first is not None
+              else "the last logged collection had none")
+    print(f"seed {s}: {sum(succeeded)} of {len(points)} logged collections had a training "
+          f"success; {streak}")
 
 
 if __name__ == "__main__":
