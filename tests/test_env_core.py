@@ -467,6 +467,46 @@ def test_optimistic_auto_reset():
     OptimisticAutoResetWrapper(env, num_envs=6, reset_ratio=4)
 
 
+def _walk_to_sink(table, names, index):
+  """Walking distance (layout cells) from the floor beside object `index` to the floor
+  beside the sink basin."""
+  dist = kitchen.path_distances()
+  def floors(i):
+    r, c = (int(v) for v in np.floor(table["base_pos"][i, [1, 0]] / kitchen.LAYOUT_CELL_SIZE))
+    return [(r + dr) * kitchen.W + c + dc for dr, dc in kitchen.DIRS
+            if 0 <= r + dr < kitchen.H and 0 <= c + dc < kitchen.W
+            and kitchen.WALKABLE[r + dr, c + dc]]
+  return min(dist[a, b] for a in floors(index) for b in floors(names["SinkBasin"]))
+
+
+def test_fill_cup_far_is_fill_cup_with_the_cup_in_the_far_corner():
+  """fill_cup's cup starts on the dining table; fill_cup_far keeps the first layout (the
+  cup in the south-west corner): the same objects and plan, only the cup moved."""
+  size = kitchen.LAYOUT_CELL_SIZE
+  near, near_movable, names = tasks.build_object_table(tasks.get_task("fill_cup"), 40, size)
+  far, far_movable, far_names = tasks.build_object_table(tasks.get_task("fill_cup_far"), 40,
+                                                         size)
+  assert names == far_names
+  assert tasks.get_task("fill_cup").plan == tasks.get_task("fill_cup_far").plan
+  np.testing.assert_array_equal(near_movable, far_movable)
+  cup = names["Cup"]
+  others = np.arange(40) != cup
+  for key in near:
+    np.testing.assert_array_equal(near[key][others], far[key][others], err_msg=key)
+  assert near["parent"][cup] == names["DiningTable"]
+  assert far["parent"][cup] == -1
+  np.testing.assert_allclose(far["base_pos"][cup, :2] // size, (1, 10))   # (x, y): col 1, row 10
+  assert _walk_to_sink(near, names, cup) == 5
+  assert _walk_to_sink(far, names, cup) == 15
+  # Same success predicate: a cup full of water finishes both.
+  start = grid.ObjectTable(**{k: jnp.asarray(v) for k, v in near.items()})
+  filled = start.replace(liquid=start.liquid.at[cup].set(O.LIQUID_WATER))
+  for name in ("fill_cup", "fill_cup_far"):
+    task_id = tasks.TASK_NAMES.index(name)
+    assert not bool(tasks.task_success(task_id, start))
+    assert bool(tasks.task_success(task_id, filled))
+
+
 @pytest.mark.parametrize("cell_size", [0.25, 0.4])
 def test_layout_scales_with_the_cell_size(cell_size):
   """Every object keeps its cell whatever the cell size, and every object but the slice

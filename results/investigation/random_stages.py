@@ -19,6 +19,7 @@ STAGES = {
     "toast_bread": ((T.BreadSliced,), T.Toaster),
     "cook_potato": ((T.Potato, T.PotatoSliced), T.Pot),
     "fill_cup": ((T.Cup,), T.SinkBasin),
+    "fill_cup_far": ((T.Cup,), T.SinkBasin),
     "toast_bread_nt": ((T.BreadSliced,), T.Toaster),
     "cook_potato_nt": ((T.Potato, T.PotatoSliced), T.Pot),
     "fill_cup_nt": ((T.Cup,), T.SinkBasin),

@@ -128,9 +128,13 @@ _TASK_LIST = [
              _common("Plate", "Bread", "Potato", "Egg", "Cup", "Pot", "Pan", "Tomato", "Knife",
                      Potato=(5, 6), Pot="StoveBurner0", Pan="StoveBurner3"),
              ((I.Pickup, "Potato"), (I.Put, "Pot"), (I.ToggleOn, "StoveKnob0"))),
+    # The cup starts on the dining table, a 5-cell walk from the sink (cook_potato's
+    # potato starts there too). It used to start in the far corner (10, 1), a 15-cell
+    # walk that random exploration finished in 0.6% of episodes and no agent ever got a
+    # reward from; that layout is kept as fill_cup_far (learning.md sec. 31).
     TaskSpec("fill_cup", "Put the cup in the sink basin and fill it with water.", "A, B, C",
              tuple(COUNTERS + SINK + APPLIANCES),
-             _common("Bread", "Egg", "Cup", "Pot", "Pan", "Tomato", "Knife", Cup=(10, 1)),
+             _common("Bread", "Egg", "Cup", "Pot", "Pan", "Tomato", "Knife", Cup=(5, 6)),
              ((I.Pickup, "Cup"), (I.Put, "SinkBasin"), (I.Fill, "Cup"))),
     TaskSpec("toast_bread", "Put a bread slice in the toaster and turn it on.", "A, C",
              tuple(COUNTERS + APPLIANCES + ["Toaster"]),
@@ -165,6 +169,15 @@ for _spec in list(_TASK_LIST):
         _spec, name=_spec.name + "_nt", challenges="NT",
         description=_spec.description + " (no transport: task objects start together)",
         items=_replace(_spec.items, **{k: dict(where=v) for k, v in _NT[_spec.name].items()})))
+
+# Beyond the paper: fill_cup with the cup in the corner farthest from the sink, a harder
+# exploration problem (fill_cup's layout before learning.md sec. 31).
+_TASK_LIST.append(dataclasses.replace(
+    next(t for t in _TASK_LIST if t.name == "fill_cup"), name="fill_cup_far",
+    description="Put the cup in the sink basin and fill it with water (far: the cup starts "
+                "in the corner farthest from the sink)",
+    items=_replace(next(t for t in _TASK_LIST if t.name == "fill_cup").items,
+                   Cup=dict(where=(10, 1)))))
 
 TASKS = {t.name: t for t in _TASK_LIST}
 TASK_NAMES = tuple(TASKS)
@@ -229,6 +242,7 @@ PREDICATES: dict[str, Callable[[ObjectTable], jnp.ndarray]] = {
 for _name in list(TASKS):
   if _name.endswith("_nt"):
     PREDICATES[_name] = PREDICATES[_name[:-3]]
+PREDICATES["fill_cup_far"] = PREDICATES["fill_cup"]
 PREDICATE_LIST = tuple(PREDICATES[n] for n in TASK_NAMES)
 
 
