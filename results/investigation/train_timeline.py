@@ -6,17 +6,24 @@ its train_success_rate is the share of those episodes that finished the task. Re
 the CSV files (no checkpoint), so it works on runs still in progress.
 
 Usage: python results/investigation/train_timeline.py <logdir> [<logdir> ...]
+Several logdirs are one config's seeds split over run dirs (e.g. seeds_0-2 and seeds_3-4);
+a seed found in two of them is an error.
 """
 import csv, math, os, sys
 
 
 def main(logdirs):
   table = {}  # env_steps -> {seed: (train_success, eval_success, grad_norm)}
-  seeds = []
+  seeds, owner = [], {}
   for logdir in logdirs:
     with open(os.path.join(logdir, "metrics.csv")) as f:
       for row in csv.DictReader(f):
         seed = int(row["seed"])
+        # The dirs are merged by seed (one config split over run dirs), so a seed in two
+        # dirs would silently mix two runs.
+        if owner.setdefault(seed, logdir) != logdir:
+          sys.exit(f"seed {seed} is in both {owner[seed]} and {logdir}: pass the run dirs of "
+                   "one config whose seeds do not overlap, or run the script once per dir")
         if seed not in seeds:
           seeds.append(seed)
         table.setdefault(int(row["env_steps"]), {})[seed] = (

@@ -1,0 +1,85 @@
+"""Where fill_cup's cup starts, and how often epsilon-greedy's exploration finishes the task.
+
+Usage: python results/investigation/cup_placement.py [num_episodes] [cell,cell,...]
+The uniform valid-action policy (epsilon-greedy at epsilon 1) plays 500-step episodes of
+fill_cup (symbolic env, the default 0.25 m cells) with the cup moved to each surface spot
+of the kitchen (every spot by default; "r,c;r,c" picks some), everything else as in the
+task. It prints, per spot: the walking distance from the cup's spot to the sink, and the
+fraction of episodes in which the cup is held / in the sink basin / filled (success), plus
+the oracle's mean steps. The same numbers for the other transport tasks' own layouts
+come first, as reference rows.
+"""
+import dataclasses
+import sys
+
+import jax
+import jax.numpy as jnp
+
+import roma_jax
+from roma_jax.env import kitchen, tasks
+from roma_jax.env.objects import ObjType as T
+
+sys.path.insert(0, __file__.rsplit("/", 1)[0])
+import random_stages as rs  # noqa: E402  (same episode and oracle code as section 7)
+
+SINK_CELL = (2, 10)
+
+
+def nearest_floor_distance(a, b):
+  """Walking distance (layout cells) between the floor cells next to two surface cells."""
+  dist = kitchen.path_distances()
+  def floors(cell):
+    r, c = cell
+    return [(r + dr, c + dc) for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= r + dr < kitchen.H and 0 <= c + dc < kitchen.W and kitchen.WALKABLE[r + dr, c + dc]]
+  return min(int(dist[fa[0] * kitchen.W + fa[1], fb[0] * kitchen.W + fb[1]]) for fa in floors(a) for fb in floors(b))
+
+
+def main():
+  n = int(sys.argv[1]) if len(sys.argv) > 1 else 512
+  if len(sys.argv) > 2:
+    cells = [tuple(int(v) for v in s.split(",")) for s in sys.argv[2].split(";")]
+  else:
+    cells = [cell for cell, _ in kitchen.SURFACE_SPOTS]
+  env, _ = roma_jax.make("fill_cup", pixels=False)
+
+  def rates(params, kinds, receptacle):
+    f = jax.jit(jax.vmap(lambda k, p: rs.episode(k, p, env, kinds, receptacle), (0, None)))
+    held, placed, done, _ = f(jax.random.split(jax.random.key(0), n), params)
+    o = jax.jit(jax.vmap(lambda k, p: rs.oracle_steps(k, p, env), (0, None)))(
+        jax.random.split(jax.random.key(1), 64), params)
+    return float(held.mean()), float(placed.mean()), float(done.mean()), float(jnp.mean(o))
+
+  print(f"uniform valid-action policy, {n} episodes of {rs.STEPS} steps per row "
+        f"(symbolic env, cell {env.config.cell_size} m)")
+  print("| task | task object starts at | walk to its receptacle (layout cells) | held | "
+        "in its receptacle | success | oracle steps (mean) |")
+  print("|---|---|---|---|---|---|---|")
+  for name, start, goal in (("toast_bread", (10, 5), (0, 7)), ("cook_potato", (5, 6), (6, 10))):
+    kinds, rec = rs.STAGES[name]
+    h, p, d, o = rates(tasks.make_params(name, env.config), kinds, rec)
+    print(f"| {name} | {start} | {nearest_floor_distance(start, goal)} | {h:.1%} | {p:.1%} | "
+          f"{d:.1%} | {o:.1f} |", flush=True)
+  original = tasks.TASKS["fill_cup"]
+  cup_start = lambda name: next(i.where for i in tasks.TASKS[name].items if i.name == "Cup")
+  marks = {cup_start(name): f" ({name}'s)" for name in ("fill_cup", "fill_cup_far")}
+  try:
+    for cell in cells:
+      if cell == SINK_CELL:
+        continue
+      items = tasks._replace(original.items, Cup=dict(where=cell))
+      # The cup may not share a spot with a distractor; skip those cells.
+      if any(it.where == cell for it in items if it.name != "Cup"):
+        print(f"| fill_cup | {cell} | (a distractor starts here; skipped) | | | | |")
+        continue
+      tasks.TASKS["fill_cup"] = dataclasses.replace(original, items=items)
+      h, p, d, o = rates(tasks.make_params("fill_cup", env.config), (T.Cup,), T.SinkBasin)
+      mark = marks.get(cell, "")
+      print(f"| fill_cup | {cell}{mark} | {nearest_floor_distance(cell, SINK_CELL)} | {h:.1%} | "
+            f"{p:.1%} | {d:.1%} | {o:.1f} |", flush=True)
+  finally:
+    tasks.TASKS["fill_cup"] = original
+
+
+if __name__ == "__main__":
+  main()
