@@ -1,6 +1,6 @@
 """Where fill_cup's cup starts, and how often epsilon-greedy's exploration finishes the task.
 
-Usage: python results/investigation/cup_placement.py [num_episodes] [cell,cell,...]
+Usage: python results/investigation/cup_placement.py [num_episodes] ["r,c;r,c;..."]
 The uniform valid-action policy (epsilon-greedy at epsilon 1) plays 500-step episodes of
 fill_cup (symbolic env, the default 0.25 m cells) with the cup moved to each surface spot
 of the kitchen (every spot by default; "r,c;r,c" picks some), everything else as in the
@@ -30,9 +30,10 @@ def nearest_floor_distance(a, b):
   dist = kitchen.path_distances()
   def floors(cell):
     r, c = cell
-    return [(r + dr, c + dc) for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1))
-            if 0 <= r + dr < kitchen.H and 0 <= c + dc < kitchen.W and kitchen.WALKABLE[r + dr, c + dc]]
-  return min(int(dist[fa[0] * kitchen.W + fa[1], fb[0] * kitchen.W + fb[1]]) for fa in floors(a) for fb in floors(b))
+    return [(r + dr) * kitchen.W + c + dc for dr, dc in kitchen.DIRS
+            if 0 <= r + dr < kitchen.H and 0 <= c + dc < kitchen.W
+            and kitchen.WALKABLE[r + dr, c + dc]]
+  return min(int(dist[fa, fb]) for fa in floors(a) for fb in floors(b))
 
 
 def main():
