@@ -172,12 +172,12 @@ for _spec in list(_TASK_LIST):
 
 # Beyond the paper: fill_cup with the cup in the corner farthest from the sink, a harder
 # exploration problem (fill_cup's layout before learning.md sec. 31).
+_FILL_CUP = next(t for t in _TASK_LIST if t.name == "fill_cup")
 _TASK_LIST.append(dataclasses.replace(
-    next(t for t in _TASK_LIST if t.name == "fill_cup"), name="fill_cup_far",
+    _FILL_CUP, name="fill_cup_far",
     description="Put the cup in the sink basin and fill it with water (far: the cup starts "
                 "in the corner farthest from the sink)",
-    items=_replace(next(t for t in _TASK_LIST if t.name == "fill_cup").items,
-                   Cup=dict(where=(10, 1)))))
+    items=_replace(_FILL_CUP.items, Cup=dict(where=(10, 1)))))
 
 TASKS = {t.name: t for t in _TASK_LIST}
 TASK_NAMES = tuple(TASKS)
