@@ -163,8 +163,11 @@ _NT = {
     "cook_potato": dict(Potato=(5, 10)),
     "slice_bread": dict(Knife=(3, 10)),
 }
+# Variant name -> the task whose success predicate it shares (the NT and far layouts).
+_VARIANT_OF: dict[str, str] = {"fill_cup_far": "fill_cup"}
 for _spec in list(_TASK_LIST):
   if _spec.name in _NT:
+    _VARIANT_OF[_spec.name + "_nt"] = _spec.name
     _TASK_LIST.append(dataclasses.replace(
         _spec, name=_spec.name + "_nt", challenges="NT",
         description=_spec.description + " (no transport: task objects start together)",
@@ -172,7 +175,7 @@ for _spec in list(_TASK_LIST):
 
 # Beyond the paper: fill_cup with the cup in the corner farthest from the sink, a harder
 # exploration problem (fill_cup's layout before learning.md sec. 31).
-_FILL_CUP = next(t for t in _TASK_LIST if t.name == "fill_cup")
+_FILL_CUP = next(t for t in _TASK_LIST if t.name == _VARIANT_OF["fill_cup_far"])
 _TASK_LIST.append(dataclasses.replace(
     _FILL_CUP, name="fill_cup_far",
     description="Put the cup in the sink basin and fill it with water (far: the cup starts "
@@ -239,10 +242,8 @@ PREDICATES: dict[str, Callable[[ObjectTable], jnp.ndarray]] = {
     "apple_on_plate_table": _apple_plate_table,
     "make_salad": _salad,
 }
-for _name in list(TASKS):
-  if _name.endswith("_nt"):
-    PREDICATES[_name] = PREDICATES[_name[:-3]]
-PREDICATES["fill_cup_far"] = PREDICATES["fill_cup"]
+for _variant, _base in _VARIANT_OF.items():
+  PREDICATES[_variant] = PREDICATES[_base]
 PREDICATE_LIST = tuple(PREDICATES[n] for n in TASK_NAMES)
 
 
