@@ -33,6 +33,8 @@ flags.DEFINE_bool("distributed", False, "Call jax.distributed.initialize() first
                   "process k trains seeds seed + k*num_seeds ... into <logdir>/process_<k>).")
 # Hyperparameter overrides (Table 3 defaults live in roma_jax.train.TrainConfig).
 flags.DEFINE_float("learning_rate", None, "AdamW learning rate.")
+flags.DEFINE_float("learning_rate_end", None, "Beyond the paper (a fixed rate): decay the "
+                   "learning rate linearly to this value over the run's updates.")
 flags.DEFINE_integer("updates_per_collect", None, "Gradient steps per collection phase (m).")
 flags.DEFINE_integer("collect_steps", None, "Steps per env per collection phase (T / envs).")
 flags.DEFINE_integer("num_envs", None, "Parallel environments per seed.")
@@ -80,8 +82,8 @@ flags.DEFINE_float("curiosity_scale", None, "Beyond the paper (its sec. 6 idea):
                    "1 - cos(F, z_+) of an interaction, added in the DQN target (roma, "
                    "n_step 1; default 0, off).")
 
-_OVERRIDES = ("learning_rate", "updates_per_collect", "collect_steps", "num_envs", "batch_size",
-              "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
+_OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "collect_steps",
+              "num_envs", "batch_size", "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
               "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
               "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init",
               "n_step", "prioritized_replay", "priority_exponent", "importance_exponent_start",

@@ -46,6 +46,11 @@ class TrainConfig:
   # and 3e-4 diverge, 1e-4 and 5e-5 learn and then collapse, while 1.8e-5 reaches 100% on
   # toast_bread_nt with gt (results/investigation/learning.md).
   learning_rate: float = 1.8e-5
+  # Beyond the paper, which keeps the rate fixed: decay it linearly from learning_rate to
+  # learning_rate_end over the run's gradient updates (None = constant). On toast_bread a
+  # high rate brings the reward into the replay sooner and a lower one keeps the DQN from
+  # running away once it is there (results/investigation/learning.md, sec. 30).
+  learning_rate_end: Optional[float] = None
   weight_decay: float = 1e-2
   adam_b1: float = 0.9
   adam_b2: float = 0.999
@@ -118,6 +123,10 @@ class TrainConfig:
   def num_train_steps(self) -> int:
     return -(-self.total_steps // self.samples_per_step)
 
+  @property
+  def num_updates(self) -> int:
+    return self.num_train_steps * self.updates_per_collect
+
   def replace(self, **kw) -> "TrainConfig":
     return checked_replace(self, **kw)
 
@@ -137,6 +146,10 @@ class TrainConfig:
     if self.replay_capacity < self.samples_per_step:
       raise ValueError(f"replay_capacity={self.replay_capacity} < samples per collection "
                        f"({self.samples_per_step})")
+    for name in ("learning_rate", "learning_rate_end"):
+      value = getattr(self, name)
+      if value is not None and not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be a positive number, got {value}")
     if not self.cell_size > 0.0:
       raise ValueError(f"cell_size must be positive (metres), got {self.cell_size}")
     if not math.isfinite(self.q_init):
@@ -212,10 +225,15 @@ def epsilon_greedy(key, q, patch_mask, epsilon):
 
 
 def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
-  """AdamW with global-norm clipping (Table 3, C.1)."""
+  """AdamW with global-norm clipping (Table 3, C.1); a linear learning-rate decay where
+  config.learning_rate_end is set (the step count then lives in the optimizer state)."""
+  learning_rate = config.learning_rate
+  if config.learning_rate_end is not None:
+    learning_rate = optax.linear_schedule(config.learning_rate, config.learning_rate_end,
+                                          config.num_updates)
   return optax.chain(
       optax.clip_by_global_norm(config.max_grad_norm),
-      optax.adamw(config.learning_rate, b1=config.adam_b1, b2=config.adam_b2,
+      optax.adamw(learning_rate, b1=config.adam_b1, b2=config.adam_b2,
                   eps=config.adam_eps, weight_decay=config.weight_decay))
 
 

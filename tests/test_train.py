@@ -76,6 +76,25 @@ def test_importance_exponent_anneals_from_start_to_end():
   np.testing.assert_allclose([at(fixed, n) for n in (0, 500, 1000)], [0.4] * 3, rtol=1e-6)
 
 
+@pytest.mark.parametrize("end", [None, 5e-5])
+def test_learning_rate_is_constant_or_decays_linearly_over_the_run(end):
+  # On a constant gradient each Adam step moves a weight by the learning rate itself
+  # (m_hat / sqrt(v_hat) = 1; zero weights, so no weight decay), so the updates read the
+  # rate off: learning_rate at the first update, learning_rate_end once num_updates are done.
+  config = TINY.replace(learning_rate=2e-4, learning_rate_end=end)
+  assert config.num_updates == 2 * 4  # TINY: 2 train steps x 4 updates
+  optimizer = train.make_optimizer(config)
+  params = jnp.zeros(4)
+  opt_state = optimizer.init(params)
+  moved = []
+  for _ in range(config.num_updates + 2):
+    updates, opt_state = optimizer.update(jnp.ones(4), opt_state, params)
+    moved.append(-float(updates[0]))
+  k = np.minimum(np.arange(config.num_updates + 2), config.num_updates)
+  expected = 2e-4 + (end - 2e-4) * k / config.num_updates if end else np.full(k.shape, 2e-4)
+  np.testing.assert_allclose(moved, expected, rtol=1e-4)  # float32 bias corrections
+
+
 def test_prioritized_replay_updates_priorities_and_resumes_exactly(tmp_path):
   # gt (quick to compile), 3-step targets: the train step compiles once, the sampled
   # transitions' priorities move off the initial 1, the largest never falls, and a
@@ -227,6 +246,10 @@ def test_bad_config_values():
     TINY.replace(learning_rat=1e-3)
   with pytest.raises(ValueError, match=r"oracle_episodes must be in \[0, 1\]"):
     TINY.replace(oracle_episodes=1.5).validate()
+  with pytest.raises(ValueError, match="learning_rate must be a positive number, got 0.0"):
+    TINY.replace(learning_rate=0.0).validate()
+  with pytest.raises(ValueError, match="learning_rate_end must be a positive number"):
+    TINY.replace(learning_rate_end=-1e-5).validate()
   with pytest.raises(ValueError, match="cell_size must be positive"):
     TINY.replace(cell_size=0.0).validate()
   with pytest.raises(ValueError, match="q_init must be a finite number"):
@@ -365,6 +388,7 @@ def test_resumed_metrics_log_keeps_rows_written_before_a_column_existed(tmp_path
     (["--num_seeds=0"], "num_seeds"),
     (["--object_norm=l2"], "layer_norm"),
     (["--model_kernel=l1"], "cosine"),
+    (["--learning_rate_end=0"], "learning_rate_end must be a positive number"),
     (["--agent=gt", "--curiosity_scale=0.1"], "needs the object model"),
 ])
 def test_launcher_rejects_bad_flags(args, message, tmp_path):
