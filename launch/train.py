@@ -83,12 +83,12 @@ flags.DEFINE_float("curiosity_scale", None, "Beyond the paper (its sec. 6 idea):
                    "n_step 1; default 0, off).")
 
 _OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "collect_steps",
-              "num_envs", "batch_size", "replay_capacity", "gamma", "target_smoothing", "max_grad_norm",
-              "epsilon_decay_steps", "eval_every", "eval_frames", "model_beta", "model_tau",
-              "model_clip", "max_episode_steps", "cell_size", "oracle_episodes", "q_init",
-              "n_step", "prioritized_replay", "priority_exponent", "importance_exponent_start",
-              "importance_exponent_end", "object_norm", "model_kernel",
-              "curiosity_scale")
+              "num_envs", "batch_size", "replay_capacity", "gamma", "target_smoothing",
+              "max_grad_norm", "epsilon_decay_steps", "eval_every", "eval_frames",
+              "model_beta", "model_tau", "model_clip", "max_episode_steps", "cell_size",
+              "oracle_episodes", "q_init", "n_step", "prioritized_replay",
+              "priority_exponent", "importance_exponent_start", "importance_exponent_end",
+              "object_norm", "model_kernel", "curiosity_scale")
 
 
 def config_from_flags():
