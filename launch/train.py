@@ -33,8 +33,8 @@ flags.DEFINE_bool("distributed", False, "Call jax.distributed.initialize() first
                   "process k trains seeds seed + k*num_seeds ... into <logdir>/process_<k>).")
 # Hyperparameter overrides (Table 3 defaults live in roma_jax.train.TrainConfig).
 flags.DEFINE_float("learning_rate", None, "AdamW learning rate.")
-flags.DEFINE_float("learning_rate_end", None, "Beyond the paper (a fixed rate): decay the "
-                   "learning rate linearly to this value over the run's updates.")
+flags.DEFINE_float("learning_rate_end", None, "Beyond the paper, which keeps the rate fixed: "
+                   "decay it linearly to this value over the run's updates (unset: constant).")
 flags.DEFINE_integer("updates_per_collect", None, "Gradient steps per collection phase (m).")
 flags.DEFINE_integer("collect_steps", None, "Steps per env per collection phase (T / envs).")
 flags.DEFINE_integer("num_envs", None, "Parallel environments per seed.")

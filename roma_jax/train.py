@@ -47,9 +47,9 @@ class TrainConfig:
   # toast_bread_nt with gt (results/investigation/learning.md).
   learning_rate: float = 1.8e-5
   # Beyond the paper, which keeps the rate fixed: decay it linearly from learning_rate to
-  # learning_rate_end over the run's gradient updates (None = constant). On toast_bread a
-  # high rate brings the reward into the replay sooner and a lower one keeps the DQN from
-  # running away once it is there (results/investigation/learning.md, sec. 30).
+  # learning_rate_end over the run's gradient updates (None = constant). Tried for sec.
+  # 30's trade-off on toast_bread (a high rate brings the reward sooner, a low one keeps
+  # the DQN stable): 2e-4 -> 5e-5 did worse than either fixed rate (learning.md, sec. 33).
   learning_rate_end: Optional[float] = None
   weight_decay: float = 1e-2
   adam_b1: float = 0.9
