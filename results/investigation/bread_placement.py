@@ -1,0 +1,70 @@
+"""Where toast_bread's sliced bread starts, and how often epsilon-greedy's exploration
+finishes the task (the toast_bread counterpart of `cup_placement.py`, learning.md §31).
+
+Usage: python results/investigation/bread_placement.py [num_episodes] ["r,c;r,c;..."]
+The uniform valid-action policy (epsilon-greedy at epsilon 1) plays 500-step episodes of
+toast_bread (symbolic env, the default 0.25 m cells) with the sliced bread moved to each
+surface spot of the kitchen (every spot by default; "r,c;r,c" picks some), everything else
+as in the task. It prints, per spot: the walking distance from the bread's spot to the
+toaster, and the fraction of episodes in which a slice is held / in the toaster / toasted
+there (success), plus the oracle's mean steps. Nothing in the task changes.
+"""
+import dataclasses
+import sys
+
+import jax
+import jax.numpy as jnp
+
+import roma_jax
+from roma_jax.env import kitchen, tasks
+
+sys.path.insert(0, __file__.rsplit("/", 1)[0])
+import random_stages as rs  # noqa: E402  (same episode and oracle code as section 7)
+from cup_placement import nearest_floor_distance  # noqa: E402
+
+TOASTER_CELL = (0, 7)
+
+
+def main():
+  n = int(sys.argv[1]) if len(sys.argv) > 1 else 512
+  if len(sys.argv) > 2:
+    cells = [tuple(int(v) for v in s.split(",")) for s in sys.argv[2].split(";")]
+  else:
+    cells = [cell for cell, _ in kitchen.SURFACE_SPOTS]
+  env, _ = roma_jax.make("toast_bread", pixels=False)
+  kinds, receptacle = rs.STAGES["toast_bread"]
+  episodes = jax.jit(jax.vmap(lambda k, p: rs.episode(k, p, env, kinds, receptacle),
+                              (0, None)))
+  oracle = jax.jit(jax.vmap(lambda k, p: rs.oracle_steps(k, p, env), (0, None)))
+
+  def rates(params):
+    held, placed, done, _ = episodes(jax.random.split(jax.random.key(0), n), params)
+    o = oracle(jax.random.split(jax.random.key(1), 64), params)
+    return float(held.mean()), float(placed.mean()), float(done.mean()), float(jnp.mean(o))
+
+  print(f"uniform valid-action policy, {n} episodes of {rs.STEPS} steps per row "
+        f"(symbolic env, cell {env.config.cell_size} m)")
+  print("| sliced bread starts at | walk to the toaster (layout cells) | held | "
+        "in the toaster | success | oracle steps (mean) |")
+  print("|---|---|---|---|---|---|")
+  original = tasks.TASKS["toast_bread"]
+  bread_start = lambda name: next(i.where for i in tasks.TASKS[name].items
+                                  if i.name == "Bread")
+  marks = {bread_start(name): f" ({name}'s)" for name in ("toast_bread", "toast_bread_nt")}
+  try:
+    for cell in cells:
+      items = tasks._replace(original.items, Bread=dict(where=cell))
+      # The slices may not share a spot with another item; skip those cells.
+      if any(it.where == cell for it in items if it.name != "Bread"):
+        print(f"| {cell} | (another item starts here; skipped) | | | | |")
+        continue
+      tasks.TASKS["toast_bread"] = dataclasses.replace(original, items=items)
+      h, p, d, o = rates(tasks.make_params("toast_bread", env.config))
+      print(f"| {cell}{marks.get(cell, '')} | {nearest_floor_distance(cell, TOASTER_CELL)} | "
+            f"{h:.1%} | {p:.1%} | {d:.1%} | {o:.1f} |", flush=True)
+  finally:
+    tasks.TASKS["toast_bread"] = original
+
+
+if __name__ == "__main__":
+  main()
