@@ -9,18 +9,14 @@ as in the task. It prints, per spot: the walking distance from the bread's spot 
 toaster, and the fraction of episodes in which a slice is held / in the toaster / toasted
 there (success), plus the oracle's mean steps. Nothing in the task changes.
 """
-import dataclasses
 import sys
-
-import jax
-import jax.numpy as jnp
 
 import roma_jax
 from roma_jax.env import kitchen, tasks
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 import random_stages as rs  # noqa: E402  (same episode and oracle code as section 7)
-from cup_placement import nearest_floor_distance  # noqa: E402
+from cup_placement import nearest_floor_distance, stage_rates, sweep_placements  # noqa: E402
 
 TOASTER_CELL = (0, 7)
 
@@ -33,37 +29,23 @@ def main():
     cells = [cell for cell, _ in kitchen.SURFACE_SPOTS]
   env, _ = roma_jax.make("toast_bread", pixels=False)
   kinds, receptacle = rs.STAGES["toast_bread"]
-  episodes = jax.jit(jax.vmap(lambda k, p: rs.episode(k, p, env, kinds, receptacle),
-                              (0, None)))
-  oracle = jax.jit(jax.vmap(lambda k, p: rs.oracle_steps(k, p, env), (0, None)))
-
-  def rates(params):
-    held, placed, done, _ = episodes(jax.random.split(jax.random.key(0), n), params)
-    o = oracle(jax.random.split(jax.random.key(1), 64), params)
-    return float(held.mean()), float(placed.mean()), float(done.mean()), float(jnp.mean(o))
-
   print(f"uniform valid-action policy, {n} episodes of {rs.STEPS} steps per row "
         f"(symbolic env, cell {env.config.cell_size} m)")
   print("| sliced bread starts at | walk to the toaster (layout cells) | held | "
         "in the toaster | success | oracle steps (mean) |")
   print("|---|---|---|---|---|---|")
-  original = tasks.TASKS["toast_bread"]
   bread_start = lambda name: next(i.where for i in tasks.TASKS[name].items
                                   if i.name == "Bread")
   marks = {bread_start(name): f" ({name}'s)" for name in ("toast_bread", "toast_bread_nt")}
-  try:
-    for cell in cells:
-      items = tasks._replace(original.items, Bread=dict(where=cell))
-      # The slices may not share a spot with another item; skip those cells.
-      if any(it.where == cell for it in items if it.name != "Bread"):
-        print(f"| {cell} | (another item starts here; skipped) | | | | |")
-        continue
-      tasks.TASKS["toast_bread"] = dataclasses.replace(original, items=items)
-      h, p, d, o = rates(tasks.make_params("toast_bread", env.config))
-      print(f"| {cell}{marks.get(cell, '')} | {nearest_floor_distance(cell, TOASTER_CELL)} | "
-            f"{h:.1%} | {p:.1%} | {d:.1%} | {o:.1f} |", flush=True)
-  finally:
-    tasks.TASKS["toast_bread"] = original
+
+  def row(cell, measured):
+    h, p, d, o = measured
+    return (f"| {cell}{marks.get(cell, '')} | {nearest_floor_distance(cell, TOASTER_CELL)} | "
+            f"{h:.1%} | {p:.1%} | {d:.1%} | {o:.1f} |")
+
+  sweep_placements(env, "toast_bread", "Bread", cells,
+                   lambda params: stage_rates(env, params, kinds, receptacle, n),
+                   lambda cell: f"| {cell} | (another item starts here; skipped) | | | | |", row)
 
 
 if __name__ == "__main__":

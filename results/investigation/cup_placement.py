@@ -36,6 +36,33 @@ def nearest_floor_distance(a, b):
   return min(int(dist[fa, fb]) for fa in floors(a) for fb in floors(b))
 
 
+def stage_rates(env, params, kinds, receptacle, n):
+  """(held, in the receptacle, success) fractions over n random-play episodes (keys from
+  key 0, the same for every call) and the oracle's mean steps from 64 spawns (key 1)."""
+  f = jax.jit(jax.vmap(lambda k, p: rs.episode(k, p, env, kinds, receptacle), (0, None)))
+  held, placed, done, _ = f(jax.random.split(jax.random.key(0), n), params)
+  o = jax.jit(jax.vmap(lambda k, p: rs.oracle_steps(k, p, env), (0, None)))(
+      jax.random.split(jax.random.key(1), 64), params)
+  return float(held.mean()), float(placed.mean()), float(done.mean()), float(jnp.mean(o))
+
+
+def sweep_placements(env, task, item, cells, measure, skip_row, row):
+  """Moves `item` of `task` to each cell in turn and prints `row(cell, measure(params))`,
+  or `skip_row(cell)` where another item starts (they may not share a spot). The task's
+  entry in `tasks.TASKS` is restored afterwards."""
+  original = tasks.TASKS[task]
+  try:
+    for cell in cells:
+      items = tasks._replace(original.items, **{item: dict(where=cell)})
+      if any(it.where == cell for it in items if it.name != item):
+        print(skip_row(cell))
+        continue
+      tasks.TASKS[task] = dataclasses.replace(original, items=items)
+      print(row(cell, measure(tasks.make_params(task, env.config))), flush=True)
+  finally:
+    tasks.TASKS[task] = original
+
+
 def main():
   n = int(sys.argv[1]) if len(sys.argv) > 1 else 512
   if len(sys.argv) > 2:
@@ -43,14 +70,7 @@ def main():
   else:
     cells = [cell for cell, _ in kitchen.SURFACE_SPOTS]
   env, _ = roma_jax.make("fill_cup", pixels=False)
-
-  def rates(params, kinds, receptacle):
-    f = jax.jit(jax.vmap(lambda k, p: rs.episode(k, p, env, kinds, receptacle), (0, None)))
-    held, placed, done, _ = f(jax.random.split(jax.random.key(0), n), params)
-    o = jax.jit(jax.vmap(lambda k, p: rs.oracle_steps(k, p, env), (0, None)))(
-        jax.random.split(jax.random.key(1), 64), params)
-    return float(held.mean()), float(placed.mean()), float(done.mean()), float(jnp.mean(o))
-
+  rates = lambda params, kinds, receptacle: stage_rates(env, params, kinds, receptacle, n)
   print(f"uniform valid-action policy, {n} episodes of {rs.STEPS} steps per row "
         f"(symbolic env, cell {env.config.cell_size} m)")
   print("| task | task object starts at | walk to its receptacle (layout cells) | held | "
@@ -61,25 +81,17 @@ def main():
     h, p, d, o = rates(tasks.make_params(name, env.config), kinds, rec)
     print(f"| {name} | {start} | {nearest_floor_distance(start, goal)} | {h:.1%} | {p:.1%} | "
           f"{d:.1%} | {o:.1f} |", flush=True)
-  original = tasks.TASKS["fill_cup"]
   cup_start = lambda name: next(i.where for i in tasks.TASKS[name].items if i.name == "Cup")
   marks = {cup_start(name): f" ({name}'s)" for name in ("fill_cup", "fill_cup_far")}
-  try:
-    for cell in cells:
-      if cell == SINK_CELL:
-        continue
-      items = tasks._replace(original.items, Cup=dict(where=cell))
-      # The cup may not share a spot with a distractor; skip those cells.
-      if any(it.where == cell for it in items if it.name != "Cup"):
-        print(f"| fill_cup | {cell} | (a distractor starts here; skipped) | | | | |")
-        continue
-      tasks.TASKS["fill_cup"] = dataclasses.replace(original, items=items)
-      h, p, d, o = rates(tasks.make_params("fill_cup", env.config), (T.Cup,), T.SinkBasin)
-      mark = marks.get(cell, "")
-      print(f"| fill_cup | {cell}{mark} | {nearest_floor_distance(cell, SINK_CELL)} | {h:.1%} | "
-            f"{p:.1%} | {d:.1%} | {o:.1f} |", flush=True)
-  finally:
-    tasks.TASKS["fill_cup"] = original
+
+  def row(cell, measured):
+    h, p, d, o = measured
+    return (f"| fill_cup | {cell}{marks.get(cell, '')} | "
+            f"{nearest_floor_distance(cell, SINK_CELL)} | {h:.1%} | {p:.1%} | {d:.1%} | {o:.1f} |")
+
+  skip_row = lambda cell: f"| fill_cup | {cell} | (a distractor starts here; skipped) | | | | |"
+  sweep_placements(env, "fill_cup", "Cup", [c for c in cells if c != SINK_CELL],
+                   lambda params: rates(params, (T.Cup,), T.SinkBasin), skip_row, row)
 
 
 if __name__ == "__main__":
