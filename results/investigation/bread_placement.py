@@ -12,21 +12,18 @@ there (success), plus the oracle's mean steps. Nothing in the task changes.
 import sys
 
 import roma_jax
-from roma_jax.env import kitchen, tasks
+from roma_jax.env import tasks
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 import random_stages as rs  # noqa: E402  (same episode and oracle code as section 7)
-from cup_placement import nearest_floor_distance, stage_rates, sweep_placements  # noqa: E402
+from cup_placement import (nearest_floor_distance, placement_args, stage_rates,  # noqa: E402
+                           sweep_placements)
 
 TOASTER_CELL = (0, 7)
 
 
 def main():
-  n = int(sys.argv[1]) if len(sys.argv) > 1 else 512
-  if len(sys.argv) > 2:
-    cells = [tuple(int(v) for v in s.split(",")) for s in sys.argv[2].split(";")]
-  else:
-    cells = [cell for cell, _ in kitchen.SURFACE_SPOTS]
+  n, cells = placement_args(sys.argv)
   env, _ = roma_jax.make("toast_bread", pixels=False)
   kinds, receptacle = rs.STAGES["toast_bread"]
   print(f"uniform valid-action policy, {n} episodes of {rs.STEPS} steps per row "

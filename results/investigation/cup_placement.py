@@ -36,6 +36,14 @@ def nearest_floor_distance(a, b):
   return min(int(dist[fa, fb]) for fa in floors(a) for fb in floors(b))
 
 
+def placement_args(argv):
+  """(num_episodes, cells) from `[num_episodes] ["r,c;r,c;..."]`; every surface spot by
+  default."""
+  n = int(argv[1]) if len(argv) > 1 else 512
+  if len(argv) > 2:
+    return n, [tuple(int(v) for v in s.split(",")) for s in argv[2].split(";")]
+  return n, [cell for cell, _ in kitchen.SURFACE_SPOTS]
+
 def stage_rates(env, params, kinds, receptacle, n):
   """(held, in the receptacle, success) fractions over n random-play episodes (keys from
   key 0, the same for every call) and the oracle's mean steps from 64 spawns (key 1)."""
@@ -64,11 +72,7 @@ def sweep_placements(env, task, item, cells, measure, skip_row, row):
 
 
 def main():
-  n = int(sys.argv[1]) if len(sys.argv) > 1 else 512
-  if len(sys.argv) > 2:
-    cells = [tuple(int(v) for v in s.split(",")) for s in sys.argv[2].split(";")]
-  else:
-    cells = [cell for cell, _ in kitchen.SURFACE_SPOTS]
+  n, cells = placement_args(sys.argv)
   env, _ = roma_jax.make("fill_cup", pixels=False)
   rates = lambda params, kinds, receptacle: stage_rates(env, params, kinds, receptacle, n)
   print(f"uniform valid-action policy, {n} episodes of {rs.STEPS} steps per row "
