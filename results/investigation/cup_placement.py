@@ -44,6 +44,7 @@ def placement_args(argv):
     return n, [tuple(int(v) for v in s.split(",")) for s in argv[2].split(";")]
   return n, [cell for cell, _ in kitchen.SURFACE_SPOTS]
 
+
 def stage_rates(env, params, kinds, receptacle, n):
   """(held, in the receptacle, success) fractions over n random-play episodes (keys from
   key 0, the same for every call) and the oracle's mean steps from 64 spawns (key 1)."""
