@@ -41,7 +41,7 @@ def main():
             f"{h:.1%} | {p:.1%} | {d:.1%} | {o:.1f} |")
 
   sweep_placements(env, "toast_bread", "Bread", cells,
-                   lambda params: stage_rates(env, params, kinds, receptacle, n),
+                   stage_rates(env, kinds, receptacle, n),
                    lambda cell: f"| {cell} | (another item starts here; skipped) | | | | |", row)
 
 

@@ -45,14 +45,19 @@ def placement_args(argv):
   return n, [cell for cell, _ in kitchen.SURFACE_SPOTS]
 
 
-def stage_rates(env, params, kinds, receptacle, n):
-  """(held, in the receptacle, success) fractions over n random-play episodes (keys from
-  key 0, the same for every call) and the oracle's mean steps from 64 spawns (key 1)."""
-  f = jax.jit(jax.vmap(lambda k, p: rs.episode(k, p, env, kinds, receptacle), (0, None)))
-  held, placed, done, _ = f(jax.random.split(jax.random.key(0), n), params)
-  o = jax.jit(jax.vmap(lambda k, p: rs.oracle_steps(k, p, env), (0, None)))(
-      jax.random.split(jax.random.key(1), 64), params)
-  return float(held.mean()), float(placed.mean()), float(done.mean()), float(jnp.mean(o))
+def stage_rates(env, kinds, receptacle, n):
+  """params -> (held, in the receptacle, success) fractions over n random-play episodes
+  (keys from key 0, the same for every call) and the oracle's mean steps from 64 spawns
+  (key 1). Compiled once: task params are traced, so every placement reuses it."""
+  episodes = jax.jit(jax.vmap(lambda k, p: rs.episode(k, p, env, kinds, receptacle),
+                              (0, None)))
+  oracle = jax.jit(jax.vmap(lambda k, p: rs.oracle_steps(k, p, env), (0, None)))
+
+  def measure(params):
+    held, placed, done, _ = episodes(jax.random.split(jax.random.key(0), n), params)
+    o = oracle(jax.random.split(jax.random.key(1), 64), params)
+    return float(held.mean()), float(placed.mean()), float(done.mean()), float(jnp.mean(o))
+  return measure
 
 
 def sweep_placements(env, task, item, cells, measure, skip_row, row):
@@ -75,7 +80,6 @@ def sweep_placements(env, task, item, cells, measure, skip_row, row):
 def main():
   n, cells = placement_args(sys.argv)
   env, _ = roma_jax.make("fill_cup", pixels=False)
-  rates = lambda params, kinds, receptacle: stage_rates(env, params, kinds, receptacle, n)
   print(f"uniform valid-action policy, {n} episodes of {rs.STEPS} steps per row "
         f"(symbolic env, cell {env.config.cell_size} m)")
   print("| task | task object starts at | walk to its receptacle (layout cells) | held | "
@@ -83,7 +87,7 @@ def main():
   print("|---|---|---|---|---|---|---|")
   for name, start, goal in (("toast_bread", (10, 5), (0, 7)), ("cook_potato", (5, 6), (6, 10))):
     kinds, rec = rs.STAGES[name]
-    h, p, d, o = rates(tasks.make_params(name, env.config), kinds, rec)
+    h, p, d, o = stage_rates(env, kinds, rec, n)(tasks.make_params(name, env.config))
     print(f"| {name} | {start} | {nearest_floor_distance(start, goal)} | {h:.1%} | {p:.1%} | "
           f"{d:.1%} | {o:.1f} |", flush=True)
   cup_start = lambda name: next(i.where for i in tasks.TASKS[name].items if i.name == "Cup")
@@ -96,7 +100,7 @@ def main():
 
   skip_row = lambda cell: f"| fill_cup | {cell} | (a distractor starts here; skipped) | | | | |"
   sweep_placements(env, "fill_cup", "Cup", [c for c in cells if c != SINK_CELL],
-                   lambda params: rates(params, (T.Cup,), T.SinkBasin), skip_row, row)
+                   stage_rates(env, (T.Cup,), T.SinkBasin, n), skip_row, row)
 
 
 if __name__ == "__main__":
