@@ -2,6 +2,7 @@
 rewards / termination / truncation, errors, the symbolic path and auto-reset."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import chex
@@ -505,6 +506,36 @@ def test_fill_cup_far_is_fill_cup_with_the_cup_in_the_far_corner():
     task_id = tasks.TASK_NAMES.index(name)
     assert not bool(tasks.task_success(task_id, start))
     assert bool(tasks.task_success(task_id, filled))
+
+
+def test_place_item_gives_a_variant_of_the_registered_task():
+  """A placement variant moves one item and nothing else, keeps its task's predicate and
+  id, and leaves the registered task as it was: fill_cup with its cup moved to the far
+  corner has fill_cup_far's objects."""
+  variant = tasks.place_item("fill_cup", "Cup", (10, 1))
+  assert variant.name == "fill_cup"
+  assert variant.items == tasks.get_task("fill_cup_far").items
+  assert tasks.get_task("fill_cup").items != variant.items   # the registry is untouched
+  moved, far = tasks.make_params(variant, SYM_CONFIG), params_for("fill_cup_far", SYM_CONFIG)
+  assert int(moved.task_id) == tasks.TASK_NAMES.index("fill_cup")
+  assert_trees_match(moved.init_objects, far.init_objects)
+  # A spec of a registered task gives that task's params.
+  assert_trees_match(tasks.make_params(tasks.get_task("fill_cup"), SYM_CONFIG).init_objects,
+                     params_for("fill_cup", SYM_CONFIG).init_objects)
+
+
+def test_place_item_and_make_params_reject_bad_input():
+  with pytest.raises(ValueError, match="no item 'Mug'.*Bread, Egg, Cup"):
+    tasks.place_item("fill_cup", "Mug", (10, 1))
+  with pytest.raises(ValueError, match="Tomato starts there"):
+    tasks.place_item("fill_cup", "Cup", (5, 0))   # the tomato's cell
+  with pytest.raises(ValueError, match="make_tea.*valid tasks: make_coffee"):
+    tasks.place_item("make_tea", "Cup", (10, 1))
+  renamed = dataclasses.replace(tasks.get_task("fill_cup"), name="fill_mug")
+  with pytest.raises(ValueError, match="fill_mug.*valid tasks"):   # no predicate of its own
+    tasks.make_params(renamed, SYM_CONFIG)
+  with pytest.raises(TypeError, match="task name or a TaskSpec, got int"):
+    tasks.make_params(3, SYM_CONFIG)
 
 
 @pytest.mark.parametrize("cell_size", [0.25, 0.4])

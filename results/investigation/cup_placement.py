@@ -9,7 +9,6 @@ fraction of episodes in which the cup is held / in the sink basin / filled (succ
 the oracle's mean steps. The same numbers for the other transport tasks' own layouts
 come first, as reference rows.
 """
-import dataclasses
 import sys
 
 import jax
@@ -62,19 +61,15 @@ def stage_rates(env, kinds, receptacle, n):
 
 def sweep_placements(env, task, item, cells, measure, skip_row, row):
   """Moves `item` of `task` to each cell in turn and prints `row(cell, measure(params))`,
-  or `skip_row(cell)` where another item starts (they may not share a spot). The task's
-  entry in `tasks.TASKS` is restored afterwards."""
-  original = tasks.TASKS[task]
-  try:
-    for cell in cells:
-      items = tasks._replace(original.items, **{item: dict(where=cell)})
-      if any(it.where == cell for it in items if it.name != item):
-        print(skip_row(cell))
-        continue
-      tasks.TASKS[task] = dataclasses.replace(original, items=items)
-      print(row(cell, measure(tasks.make_params(task, env.config))), flush=True)
-  finally:
-    tasks.TASKS[task] = original
+  or `skip_row(cell)` where another item starts (they may not share a spot). The
+  registered task is not changed: each placement is a variant spec (`tasks.place_item`)."""
+  spec = tasks.get_task(task)
+  for cell in cells:
+    if any(it.where == cell for it in spec.items if it.name != item):
+      print(skip_row(cell))
+      continue
+    variant = tasks.place_item(spec, item, cell)
+    print(row(cell, measure(tasks.make_params(variant, env.config))), flush=True)
 
 
 def main():

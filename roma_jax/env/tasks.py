@@ -193,6 +193,31 @@ def get_task(name: str) -> TaskSpec:
   return TASKS[name]
 
 
+def _as_spec(task: Union[str, TaskSpec]) -> TaskSpec:
+  """A registered task's spec, or a variant of one (its name selects the predicate)."""
+  if isinstance(task, TaskSpec):
+    get_task(task.name)   # the success predicate and task id come from the name
+    return task
+  if isinstance(task, str):
+    return get_task(task)
+  raise TypeError(f"task must be a task name or a TaskSpec, got {type(task).__name__}")
+
+
+def place_item(task: Union[str, TaskSpec], item: str, where: Union[Cell, str]) -> TaskSpec:
+  """`task` with its item `item` starting at `where` (a surface cell or a receptacle name)
+  instead; everything else unchanged. For placement studies: pass the result to
+  `make_params`. Items may not share a starting cell."""
+  spec = _as_spec(task)
+  names = [it.name for it in spec.items]
+  if item not in names:
+    raise ValueError(f"Task {spec.name!r} has no item {item!r}; its items: {', '.join(names)}")
+  taken = [it.name for it in spec.items if it.name != item and it.where == where]
+  if taken:
+    raise ValueError(f"{item} cannot start at {where!r} in {spec.name!r}: "
+                     f"{', '.join(taken)} starts there")
+  return dataclasses.replace(spec, items=_replace(spec.items, **{item: dict(where=where)}))
+
+
 # ---------------------------------------------------------------- success predicates
 def _any(mask):
   return jnp.any(mask)
@@ -355,14 +380,15 @@ def build_object_table(spec: TaskSpec, capacity: int, cell_size: float):
   return table, col("movable", bool, False), names
 
 
-def make_params(task: str, config: EnvConfig, randomize: bool = False,
+def make_params(task: Union[str, TaskSpec], config: EnvConfig, randomize: bool = False,
                 assets=None) -> EnvParams:
-  """Traced parameters of `task` for an environment with static `config`.
+  """Traced parameters of `task` (a task name, or a variant spec of a registered task, e.g.
+  from `place_item`) for an environment with static `config`.
 
   Includes the render assets (pixels) and the reset cache: the first observation of
   the fixed layout from every spawn cell, so that auto-resets need not render.
   """
-  spec = get_task(task)
+  spec = _as_spec(task)
   table, movable, names = build_object_table(spec, config.num_objects, config.cell_size)
   spots = kitchen.SURFACE_SPOTS
   spot_pos, spot_parent, spot_surface = [], [], []
@@ -381,7 +407,7 @@ def make_params(task: str, config: EnvConfig, randomize: bool = False,
     from roma_jax.env import render
     assets = render.make_assets(config)
   params = EnvParams(
-      task_id=jnp.int32(TASK_NAMES.index(task)),
+      task_id=jnp.int32(TASK_NAMES.index(spec.name)),
       init_objects=ObjectTable(**{k: jnp.asarray(v) for k, v in table.items()}),
       randomize=jnp.bool_(randomize), movable=jnp.asarray(movable),
       spot_pos=jnp.asarray(np.array(spot_pos, np.float32)),
