@@ -8,13 +8,15 @@ from roma_jax import checkpoint, train
 from roma_jax.env import objects as O
 
 
-def load_run(logdir):
-  """(trainer, seeds, seed-vmapped TrainState restored from logdir/checkpoint.msgpack)."""
+def load_run(logdir, checkpoint_path=None):
+  """(trainer, seeds, seed-vmapped TrainState restored from logdir/checkpoint.msgpack, or
+  from `checkpoint_path`: an earlier checkpoint of the same run)."""
   info = json.load(open(f"{logdir}/config.json"))
   trainer = train.make_train(train.TrainConfig(**info["config"]))
   seeds = info["seeds"]
   keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
-  state = checkpoint.restore(f"{logdir}/checkpoint.msgpack", jax.jit(jax.vmap(trainer.init))(keys))
+  state = checkpoint.restore(checkpoint_path or f"{logdir}/checkpoint.msgpack",
+                             jax.jit(jax.vmap(trainer.init))(keys))
   return trainer, seeds, state
 
 
