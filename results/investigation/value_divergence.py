@@ -80,6 +80,15 @@ def out_of_range(x):
   return 100 * np.mean((x < RETURN_LOW) | (x > RETURN_HIGH)) if x.size else np.nan
 
 
+def below_above(x):
+  """'below -4 a%, above 1 b%': which side of [-4, 1] the out-of-range values are on."""
+  x = x[np.isfinite(x)]
+  if not x.size:
+    return "n/a"
+  return (f"below {RETURN_LOW:g} {100 * np.mean(x < RETURN_LOW):.1f}%, above {RETURN_HIGH:g} "
+          f"{100 * np.mean(x > RETURN_HIGH):.1f}%")
+
+
 def fmt(x):
   return f"{np.nanmean(x):+.2f}" if np.isfinite(x).any() else "  n/a"
 
@@ -108,7 +117,8 @@ for i, s in enumerate(seeds):
           f"{out_of_range(m['q']):.1f}% (navigation {out_of_range(m['q'][nav]):.1f}%, "
           f"interaction {out_of_range(m['q'][~nav]):.1f}%); target y mean {fmt(m['y'])}; "
           f"Q - y mean {fmt(m['q'] - m['y'])}, |Q - y| mean {np.mean(np.abs(m['q'] - m['y'])):.3f}"
-          f"; bootstrap value mean {fmt(m['boot'])}, out of range {out_of_range(m['boot']):.1f}%")
+          f"; bootstrap value mean {fmt(m['boot'])}, out of range {out_of_range(m['boot']):.1f}%"
+          f" (Q(s,a) {below_above(m['q'])}; bootstrap value {below_above(m['boot'])})")
     edges = np.quantile(boot_count, [0.25, 0.5, 0.75])
     bins = np.digitize(boot_count, edges)
     for b, name in enumerate(("rarest quarter", "second quarter", "third quarter",
