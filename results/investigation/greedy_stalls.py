@@ -65,8 +65,8 @@ for i, s in enumerate(seeds):
   done, rec = jax.device_get(many(params, jax.random.split(jax.random.key(3), episodes)))
   stuck = np.flatnonzero(~done)
   distinct, unchanged, repeated, stage = [], [], collections.Counter(), collections.Counter()
+  tail = slice(STEPS - TAIL, STEPS)
   for e in stuck:
-    tail = slice(STEPS - TAIL, STEPS)
     poses = zip(rec["cell"][e, tail, 0], rec["cell"][e, tail, 1], rec["yaw"][e, tail],
                 rec["pitch"][e, tail], rec["held"][e, tail])
     distinct.append(len(set(poses)))

@@ -71,8 +71,8 @@ def pose_counts(buffer):
          + np.round(loc[..., 3] / 30) + 2).astype(np.int64)
   held = np.asarray(rb.sampleable_mask(buffer))
   values, counts = np.unique(key[held], return_counts=True)
-  lookup = dict(zip(values.tolist(), counts.tolist()))
-  return np.vectorize(lambda k: lookup.get(k, 0))(key), held, len(values)
+  at = np.minimum(np.searchsorted(values, key), values.size - 1)
+  return np.where(values[at] == key, counts[at], 0), held, len(values)
 
 
 def out_of_range(x):
@@ -100,7 +100,7 @@ for i, s in enumerate(seeds):
   print(f"\nseed {s}: {held.sum():,} sampleable transitions over {num_poses} poses; a "
         f"transition's pose is held by {np.median(counts[held]):.0f} frames (median)")
   if sub.buffer.priority is not None:
-    p = np.where(np.asarray(rb.sampleable_mask(sub.buffer)), np.asarray(sub.buffer.priority), 0)
+    p = np.where(held, np.asarray(sub.buffer.priority), 0)
     p = np.sort(p[p > 0])[::-1]
     top = lambda f: 100 * p[:max(1, int(f * p.size))].sum() / p.sum()
     print(f"  priorities: top 1% of transitions hold {top(0.01):.1f}% of the sampling mass, "
