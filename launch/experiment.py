@@ -51,6 +51,9 @@ flags.DEFINE_string("runs_dir", "runs/experiment", "Checkpoints and raw logs of 
 flags.DEFINE_multi_string("set", [], "key=value TrainConfig override for every run, e.g. "
                           "--set=learning_rate=1e-4 --set=model_clip=none (repeatable).")
 flags.DEFINE_integer("checkpoint_every", 100_000, "Environment steps between checkpoints.")
+flags.DEFINE_integer("keep_checkpoints_from", None, "Keep every checkpoint from this many "
+                     "environment steps on, as <run dir>/snapshots/checkpoint_<steps>.msgpack "
+                     "(one checkpoint's size each). Unset: only the latest.")
 flags.DEFINE_bool("dry_run", False, "Print the plan (what would run, resume or be skipped) "
                   "and exit.")
 
@@ -394,6 +397,9 @@ def main(argv):
       raise app.UsageError(f"--{name} must be >= 1, got {FLAGS[name].value}")
   if FLAGS.seed < 0:
     raise app.UsageError(f"--seed must be >= 0, got {FLAGS.seed}")
+  if FLAGS.keep_checkpoints_from is not None and FLAGS.keep_checkpoints_from < 0:
+    raise app.UsageError(f"--keep_checkpoints_from must be >= 0 environment steps (or "
+                         f"unset), got {FLAGS.keep_checkpoints_from}")
   overrides = parse_overrides(FLAGS.set)
   from roma_jax.train import TrainConfig
   seeds = list(range(FLAGS.seed, FLAGS.seed + FLAGS.num_seeds))
@@ -431,7 +437,8 @@ def main(argv):
     t0 = time.time()
     try:
       run_training(job.config, job.train_seeds, job.logdir, resume=job.resume,
-                   checkpoint_every=FLAGS.checkpoint_every)
+                   checkpoint_every=FLAGS.checkpoint_every,
+                   keep_checkpoints_from=FLAGS.keep_checkpoints_from)
     except RunSetupError as e:
       raise app.UsageError(str(e)) from e
     job.wall_s = time.time() - t0

@@ -8,8 +8,9 @@ and launch.experiment (which both have --seed, --num_seeds, --total_steps, ...) 
 share a module that defines them.
 
 Writes <logdir>/metrics.csv (one row per evaluation per seed, appended as it goes),
-<logdir>/config.json, checkpoints <logdir>/checkpoint.msgpack (atomically replaced) and,
-if tensorboardX is installed, TensorBoard events.
+<logdir>/config.json, checkpoints <logdir>/checkpoint.msgpack (atomically replaced; with
+keep_checkpoints_from, earlier ones kept as <logdir>/snapshots/checkpoint_<steps>.msgpack)
+and, if tensorboardX is installed, TensorBoard events.
 """
 from __future__ import annotations
 
@@ -77,14 +78,17 @@ def _print(message: str) -> None:
 
 
 def run_training(config, seeds: Sequence[int], logdir: str, *, resume: bool = False,
-                 checkpoint_every: int = 100_000, distributed: bool = False,
-                 log: Callable[[str], None] = _print) -> list[dict]:
+                 checkpoint_every: int = 100_000, keep_checkpoints_from: int | None = None,
+                 distributed: bool = False, log: Callable[[str], None] = _print) -> list[dict]:
   """Trains `config` for every seed (vmapped, one process) and returns the rows of the
   last evaluation (one per seed; empty if a resumed run had nothing left to do).
 
   resume: continue the run in `logdir` from its checkpoint; only config.total_steps may
     differ from the saved run (to extend it). Without it, a logdir holding a checkpoint
     is refused. Both problems raise RunSetupError (a ValueError).
+  keep_checkpoints_from: keep every checkpoint written at this many env steps or more as
+    <logdir>/snapshots/checkpoint_<steps>.msgpack (each costs one checkpoint's size on
+    disk), e.g. to read a run's values before and after it breaks. None: only the latest.
   distributed: call jax.distributed.initialize() first; process k then trains seeds
     s + k * len(seeds) into <logdir>/process_<k>.
   log: receives the progress lines.
@@ -98,6 +102,9 @@ def run_training(config, seeds: Sequence[int], logdir: str, *, resume: bool = Fa
     raise RunSetupError("run_training needs at least one seed")
   if checkpoint_every <= 0:
     raise RunSetupError(f"checkpoint_every must be positive, got {checkpoint_every}")
+  if keep_checkpoints_from is not None and keep_checkpoints_from < 0:
+    raise RunSetupError(f"keep_checkpoints_from must be >= 0 env steps (or unset), got "
+                        f"{keep_checkpoints_from}")
   if distributed:
     # Coordinator address, process count and id come from the environment / cluster.
     jax.distributed.initialize()
@@ -195,6 +202,9 @@ def run_training(config, seeds: Sequence[int], logdir: str, *, resume: bool = Fa
           f"ETA {eta / 60:5.1f} min")
     if steps % checkpoint_every == 0 or steps >= config.total_steps:
       checkpoint.save(ckpt_path, state)
+      if keep_checkpoints_from is not None and steps >= keep_checkpoints_from:
+        checkpoint.keep_copy(ckpt_path, os.path.join(logdir, "snapshots",
+                                                     f"checkpoint_{steps}.msgpack"))
   final = ", ".join(f"seed {r['seed']}: {r['success_rate']:.1%}" for r in rows) or "n/a"
   log(f"done: {config.agent} on {config.task}, {steps:,} samples/seed in "
       f"{(time.time() - t0) / 60:.1f} min; final success rate {final}; metrics in "

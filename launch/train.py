@@ -28,6 +28,9 @@ flags.DEFINE_integer("total_steps", 500_000, "Environment samples per seed.")
 flags.DEFINE_string("logdir", "runs/default", "Where metrics, config and checkpoints go.")
 flags.DEFINE_bool("resume", False, "Continue the run in --logdir from its checkpoint.")
 flags.DEFINE_integer("checkpoint_every", 100_000, "Environment steps between checkpoints.")
+flags.DEFINE_integer("keep_checkpoints_from", None, "Keep every checkpoint from this many "
+                     "environment steps on, as <logdir>/snapshots/checkpoint_<steps>.msgpack "
+                     "(one checkpoint's size each). Unset: only the latest.")
 flags.DEFINE_bool("randomize_layout", False, "Random object placements every episode.")
 flags.DEFINE_bool("distributed", False, "Call jax.distributed.initialize() first (multi-host: "
                   "process k trains seeds seed + k*num_seeds ... into <logdir>/process_<k>).")
@@ -118,7 +121,9 @@ def main(argv):
   seeds = range(FLAGS.seed, FLAGS.seed + FLAGS.num_seeds)
   try:
     run_training(config, seeds, FLAGS.logdir, resume=FLAGS.resume,
-                 checkpoint_every=FLAGS.checkpoint_every, distributed=FLAGS.distributed)
+                 checkpoint_every=FLAGS.checkpoint_every,
+                 keep_checkpoints_from=FLAGS.keep_checkpoints_from,
+                 distributed=FLAGS.distributed)
   except RunSetupError as e:
     raise app.UsageError(str(e)) from e
 

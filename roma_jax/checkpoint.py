@@ -6,6 +6,7 @@ checkpoint; a corrupt or mismatching file raises a clear error and is left untou
 from __future__ import annotations
 
 import os
+import shutil
 
 import jax
 from flax import serialization
@@ -19,6 +20,21 @@ def save(path: str, state) -> None:
     f.flush()
     os.fsync(f.fileno())
   os.replace(tmp, path)
+
+
+def keep_copy(path: str, dest: str) -> None:
+  """Keeps the checkpoint at `path` as `dest` (atomically; an older `dest` is replaced).
+  A hard link where the file system allows one: `save` replaces `path` by a new file, so
+  the link keeps this version at no cost until then, and one checkpoint's size after."""
+  os.makedirs(os.path.dirname(dest) or ".", exist_ok=True)
+  tmp = dest + ".tmp"
+  if os.path.lexists(tmp):
+    os.remove(tmp)
+  try:
+    os.link(path, tmp)
+  except OSError:  # no hard links here (another device, some network file systems)
+    shutil.copyfile(path, tmp)
+  os.replace(tmp, dest)
 
 
 def restore(path: str, template):

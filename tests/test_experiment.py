@@ -172,6 +172,7 @@ def test_unfinished_run_resumes_from_checkpoint(sweep, tmp_path):
     (["--set=model_negatives=two"], ["model_negatives=two", "integer"]),
     (["--set=num_envs=4"], ["num_envs", "given twice"]),
     (["--num_seeds=0"], ["--num_seeds"]),
+    (["--keep_checkpoints_from=-5"], ["--keep_checkpoints_from", "got -5"]),
 ])
 def test_bad_flags_exit_nonzero_before_running(args, messages, tmp_path):
   out = _experiment(tmp_path, *args, timeout=120)

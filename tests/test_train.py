@@ -235,6 +235,26 @@ def test_corrupt_checkpoint_fails_clearly(trainer, tmp_path):
   assert path.read_bytes() == b"not a checkpoint"  # left untouched
 
 
+def test_kept_checkpoint_survives_the_next_save(tmp_path, monkeypatch):
+  # keep_copy's version stays when save replaces the checkpoint, with a hard link and,
+  # where the file system has none, with a copy; keeping again replaces the old copy.
+  path, kept = str(tmp_path / "checkpoint.msgpack"), str(tmp_path / "snapshots" / "k.msgpack")
+  for linker in (os.link, None):
+    if linker is None:
+      def no_links(src, dst):
+        raise OSError("no hard links on this file system")
+      monkeypatch.setattr(os, "link", no_links)
+    checkpoint.save(path, {"w": np.arange(3.0)})
+    checkpoint.keep_copy(path, kept)
+    checkpoint.save(path, {"w": np.arange(3.0) + 10})
+    template = {"w": np.zeros(3)}
+    np.testing.assert_array_equal(checkpoint.restore(kept, template)["w"], np.arange(3.0))
+    np.testing.assert_array_equal(checkpoint.restore(path, template)["w"], np.arange(3.0) + 10)
+    checkpoint.keep_copy(path, kept)
+    np.testing.assert_array_equal(checkpoint.restore(kept, template)["w"], np.arange(3.0) + 10)
+    assert sorted(os.listdir(tmp_path / "snapshots")) == ["k.msgpack"]  # no temporary left
+
+
 def test_bad_config_values():
   with pytest.raises(ValueError, match="valid agents"):
     TINY.replace(agent="dqn").validate()
@@ -338,7 +358,8 @@ def _rows(logdir):
 @pytest.mark.long_running
 def test_launcher_writes_metrics_and_resume_matches(tmp_path):
   full = str(tmp_path / "full")
-  _run_launcher(logdir=full, total_steps=64, num_seeds=2, **_LAUNCH_FLAGS)
+  _run_launcher(logdir=full, total_steps=64, num_seeds=2, keep_checkpoints_from=32,
+                **_LAUNCH_FLAGS)
   rows = _rows(full)
   assert {"env_steps", "success_rate", "return", "loss"} <= set(rows[0])
   # One row per evaluation per seed: at 0, 32 and 64 steps for seeds 0 and 1.
@@ -352,11 +373,19 @@ def test_launcher_writes_metrics_and_resume_matches(tmp_path):
   # A run stopped half way and resumed ends exactly like the uninterrupted one.
   part = str(tmp_path / "part")
   _run_launcher(logdir=part, total_steps=32, num_seeds=2, **_LAUNCH_FLAGS)
+  at_32 = open(os.path.join(part, "checkpoint.msgpack"), "rb").read()
   _run_launcher(logdir=part, total_steps=64, num_seeds=2, resume=True, **_LAUNCH_FLAGS)
   drop_wall = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
   assert drop_wall(_rows(part)) == drop_wall(rows)
   assert (open(os.path.join(part, "checkpoint.msgpack"), "rb").read()
           == open(os.path.join(full, "checkpoint.msgpack"), "rb").read())
+  # --keep_checkpoints_from=32 kept the checkpoints at 32 and 64 steps, as they were then.
+  snapshots = os.path.join(full, "snapshots")
+  assert sorted(os.listdir(snapshots)) == ["checkpoint_32.msgpack", "checkpoint_64.msgpack"]
+  assert open(os.path.join(snapshots, "checkpoint_32.msgpack"), "rb").read() == at_32
+  assert (open(os.path.join(snapshots, "checkpoint_64.msgpack"), "rb").read()
+          == open(os.path.join(full, "checkpoint.msgpack"), "rb").read())
+  assert not os.path.exists(os.path.join(part, "snapshots"))  # off by default
 
 
 def test_resumed_metrics_log_keeps_rows_written_before_a_column_existed(tmp_path):
