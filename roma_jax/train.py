@@ -91,6 +91,14 @@ class TrainConfig:
   # stopping early at episode ends. It carries a sparse reward n steps back per target
   # update (Rainbow uses 3). 1 is the paper's target; the object model always uses s_{t+1}.
   n_step: int = 1
+  # Beyond the paper: advantage learning's target (Baird 1999; Bellemare et al. 2016),
+  # y - alpha (max_b Q_old(s_t, b) - Q_old(s_t, a_t)) on eq. 1's (or the n-step) target.
+  # A step changes the return by only 0.04 + (1 - gamma) V(s), about 0.05, so an action
+  # that changes nothing is worth nearly as much as the best one and small errors make it
+  # greedy (learning.md sec. 53); the operator keeps the greedy values and widens every
+  # other action's gap by 1 / (1 - alpha). Costs one more target-network pass per update.
+  # 0 = off (the paper's); Bellemare et al. use 0.9.
+  advantage_learning: float = 0.0
   # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
   # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
   # importance-sampling exponent annealed linearly from importance_exponent_start to
@@ -173,6 +181,9 @@ class TrainConfig:
     if self.curiosity_scale > 0.0 and self.n_step != 1:
       raise ValueError(f"curiosity_scale > 0 needs the one-step target (n_step=1), got "
                        f"n_step={self.n_step}")
+    if not (math.isfinite(self.advantage_learning) and 0.0 <= self.advantage_learning < 1.0):
+      raise ValueError(f"advantage_learning (alpha) must be in [0, 1), got "
+                       f"{self.advantage_learning}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -303,18 +314,21 @@ def make_loss(config: TrainConfig, network):
       reward = reward + intrinsic
       model_metrics["intrinsic_reward"] = (jnp.sum(intrinsic * batch.weight)
                                            / jnp.maximum(jnp.sum(batch.weight), 1.0))
+    # Advantage learning (beyond the paper; see TrainConfig) reads Q_old(s_t, .).
+    advantage = dict(advantage_learning=config.advantage_learning, q_target=(
+        network.apply(target_params, batch.obs).q if config.advantage_learning else None))
     if config.n_step == 1:                                    # eq. 1
       out_target = network.apply(target_params, batch.next_obs)
       dqn_loss, dqn_aux = objectives.double_dqn_loss(
           out.q, out_next.q, out_target.q, batch.action, reward, batch.terminated,
-          config.gamma, weights=batch.weight)
+          config.gamma, weights=batch.weight, **advantage)
     else:  # n-step Double DQN: the same target, bootstrapped from s_{t+L}
       target = batch.multi_step
       out_boot = network.apply(params, target.obs)
       out_boot_target = network.apply(target_params, target.obs)
       dqn_loss, dqn_aux = objectives.double_dqn_loss(
           out.q, out_boot.q, out_boot_target.q, batch.action, target.reward,
-          target.terminated, target.discount, weights=batch.weight)
+          target.terminated, target.discount, weights=batch.weight, **advantage)
     q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
     metrics = dict(dqn_loss=dqn_loss, q_mean=jnp.sum(q_taken * batch.weight)
                    / jnp.maximum(jnp.sum(batch.weight), 1.0), **model_metrics)

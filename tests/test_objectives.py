@@ -341,6 +341,49 @@ def test_double_dqn_weights_mask_samples():
   assert float(empty) == 0.0
 
 
+def test_advantage_learning_target_by_hand():
+  # y - alpha (max_b Q_old(s, b) - Q_old(s, a)); padded (-inf) entries never win the max,
+  # and without the option (or at alpha 0) the target is eq. 1's.
+  inf = -jnp.inf
+  q = jnp.zeros((3, 3))
+  q_next = jnp.array([[0.0, 1.0, 2.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+  q_old = jnp.array([[1.0, 3.0, inf], [2.0, 2.0, 0.5], [0.0, -1.0, 4.0]])
+  args = (q, q_next, q_next, jnp.array([0, 1, 1]), jnp.array([1.0, 0.0, -0.5]),
+          jnp.array([False, True, False]), 0.5)
+  _, plain = double_dqn_loss(*args)
+  np.testing.assert_allclose(plain["target"], [1.0 + 0.5 * 2.0, 0.0, -0.5])
+  _, same = double_dqn_loss(*args, q_target=q_old, advantage_learning=0.0)
+  np.testing.assert_array_equal(same["target"], plain["target"])
+  _, al = double_dqn_loss(*args, q_target=q_old, advantage_learning=0.9)
+  np.testing.assert_allclose(al["target"], plain["target"] - 0.9 * np.array([2.0, 0.0, 5.0]),
+                             rtol=1e-6)
+  with pytest.raises(ValueError, match="needs q_target"):
+    double_dqn_loss(*args, advantage_learning=0.9)
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 0.9])
+def test_advantage_learning_widens_the_gap_to_a_no_op(alpha):
+  # Toast-like chain: from s0 "go" reaches s1, from s1 "go" succeeds (+1, terminal); "stay"
+  # changes nothing (-0.04, a self-loop), as a failed interaction does. Iterated to its
+  # fixed point, the operator keeps V = Q(s, go) and the gap to "stay" is
+  # (0.04 + (1 - gamma) V(s)) / (1 - alpha): 0.05 at s1 without it, 0.5 at alpha 0.9.
+  gamma, go, stay = 0.99, 1, 0
+  states, actions = jnp.array([0, 0, 1, 1]), jnp.array([stay, go, stay, go])
+  next_states = jnp.array([0, 1, 1, 1])
+  rewards, terminated = jnp.array([-0.04, -0.04, -0.04, 1.0]), jnp.array([0, 0, 0, 1], bool)
+  table = jnp.zeros((2, 2))
+  step = jax.jit(lambda t: double_dqn_loss(
+      t[states], t[next_states], t[next_states], actions, rewards, terminated, gamma,
+      q_target=t[states], advantage_learning=alpha)[1]["target"])
+  for _ in range(3000):
+    table = table.at[states, actions].set(step(table))
+  v1, v0 = 1.0, -0.04 + gamma * 1.0
+  np.testing.assert_allclose(table[:, go], [v0, v1], atol=1e-4)
+  np.testing.assert_allclose(table[:, go] - table[:, stay],
+                             (0.04 + (1 - gamma) * np.array([v0, v1])) / (1 - alpha),
+                             atol=1e-3)
+
+
 def test_double_dqn_loss_takes_per_sample_discounts():
   # n-step targets pass gamma^L per sample: y = R + gamma^L (1 - terminated) Q_old(s', a*).
   q = jnp.array([[1.0, 2.0], [0.5, -1.0], [0.0, 3.0]])

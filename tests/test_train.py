@@ -136,6 +136,22 @@ def test_object_model_loss_takes_the_importance_weights(trainer):
   assert not np.isclose(model_loss(uneven), ones, rtol=1e-4)
 
 
+def test_advantage_learning_reaches_the_dqn_target(trainer):
+  # On the same params and batch, the TD errors with alpha differ from alpha 0's by
+  # alpha (max_b Q_old(s, b) - Q_old(s, a)), for 1-step and 3-step targets.
+  state, _ = jax.jit(trainer.train_step)(jax.jit(trainer.init)(jax.random.key(4)))
+  q_old = trainer.network.apply(state.target_params,
+                                rb.replay_sample(state.buffer, jax.random.key(1), 32).obs).q
+  for n in (1, 3):
+    batch = (rb.replay_sample(state.buffer, jax.random.key(1), 32) if n == 1 else
+             rb.replay_sample(state.buffer, jax.random.key(1), 32, n_step=n, gamma=0.99))
+    td = lambda alpha: train.make_train(TINY.replace(n_step=n, advantage_learning=alpha)).loss(
+        state.params, state.target_params, batch, jax.random.key(2))[1][1]
+    gap = jnp.max(q_old, -1) - jnp.take_along_axis(q_old, batch.action[:, None], 1)[:, 0]
+    assert float(jnp.max(gap)) > 0  # some sampled action is not Q_old's greedy one
+    np.testing.assert_allclose(td(0.5) - td(0.0), 0.5 * gap, rtol=1e-5, atol=1e-6)
+
+
 def test_model_kernel_reaches_the_object_model_loss(trainer):
   # The config's kernel is the one the loss uses: on the same params, batch and key,
   # cosine gives the loss objectives computes on unit vectors, and differs from dot.
@@ -276,6 +292,9 @@ def test_bad_config_values():
     TINY.replace(q_init=float("nan")).validate()
   with pytest.raises(ValueError, match="n_step must be positive"):
     TINY.replace(n_step=0).validate()
+  for alpha in (1.0, -0.1, float("nan")):
+    with pytest.raises(ValueError, match=r"advantage_learning \(alpha\) must be in \[0, 1\)"):
+      TINY.replace(advantage_learning=alpha).validate()
   with pytest.raises(ValueError, match="priority_exponent must be >= 0"):
     TINY.replace(priority_exponent=-1.0).validate()
   with pytest.raises(ValueError, match=r"importance_exponent_start must be in \[0, 1\]"):

@@ -17,7 +17,7 @@ MODEL_KERNELS = ("dot", "cosine")
 
 
 def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminated, gamma,
-                    weights=None):
+                    weights=None, q_target=None, advantage_learning=0.0):
   """Double DQN squared TD error (eq. 1) -> (loss, aux).
 
   q, q_next_online, q_next_target [B, A] (padded actions -inf); actions int [B];
@@ -26,6 +26,11 @@ def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminate
   y = r + gamma * (1 - terminated) * Q_old(s', argmax_a Q(s', a)): the online network
   picks a', the target network values it; truncation bootstraps (only `terminated`
   cuts it). loss = sum(w * (y - Q(s, a))^2) / max(sum(w), 1).
+
+  Beyond the paper: with advantage_learning = alpha > 0 and q_target = Q_old(s, .) [B, A],
+  the target is advantage learning's (Baird 1999; Bellemare et al. 2016, with DQN's
+  target network), y - alpha (max_b Q_old(s, b) - Q_old(s, a)). It keeps the greedy
+  policy's values and widens the gap to every other action by 1 / (1 - alpha).
   """
   batch = q.shape[0]
   weights = jnp.ones((batch,), jnp.float32) if weights is None else weights
@@ -35,7 +40,15 @@ def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminate
   # Guard: a -inf next value (only if every action were padded) must not give NaN.
   bootstrap = jnp.logical_not(terminated.astype(bool)) & jnp.isfinite(next_value)
   next_value = jnp.where(bootstrap, next_value, 0.0)
-  target = jax.lax.stop_gradient(rewards.astype(jnp.float32) + gamma * next_value)
+  target = rewards.astype(jnp.float32) + gamma * next_value
+  if advantage_learning:
+    if q_target is None:
+      raise ValueError("advantage_learning > 0 needs q_target, Q_old(s, .)")
+    taken_old = jnp.take_along_axis(q_target, actions.astype(jnp.int32)[:, None], axis=-1)[:, 0]
+    # A real sample took a valid action, so its gap is finite (fillers are masked below);
+    # padded entries (-inf) never win the max.
+    target = target - advantage_learning * (jnp.max(q_target, axis=-1) - taken_old)
+  target = jax.lax.stop_gradient(target)
   q_taken = jnp.take_along_axis(q, actions.astype(jnp.int32)[:, None], axis=-1)[:, 0]
   # Masked-out samples may hold a -inf (padded) Q; keep them out of the arithmetic.
   td_error = jnp.where(weights > 0, q_taken - target, 0.0)
