@@ -11,15 +11,13 @@ import collections
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from roma_jax import train
 from roma_jax.env import objects as O
 
 sys.path.insert(0, "results/investigation")
 from random_stages import STAGES, STEPS, stages  # noqa: E402
-from run_dir import finishing_action_name, load_run  # noqa: E402
+from run_dir import finishing_action_name, greedy_episode, load_run, same_state  # noqa: E402
 
 TAIL = 100
 
@@ -32,29 +30,15 @@ print(f"{logdir}: env_steps {np.asarray(state.env_steps).tolist()}, {episodes} g
       f"of {STEPS} steps per seed; the last {TAIL} steps of each unfinished one")
 
 
-@jax.jit
+def record(st, st2, obs, action, done):
+  held, placed = stages(st2.objects, kinds, receptacle)
+  return dict(cell=st.agent_cell, yaw=st.yaw, pitch=st.pitch, held=st.held, action=action,
+              object_index=obs.object_index, unchanged=same_state(st, st2), stage_held=held,
+              stage_placed=placed, done=done)
+
+
 def episode(params, key):
-  k_reset, key = jax.random.split(key)
-  st, ts = env.reset(k_reset, env_params)
-
-  def body(carry, k):
-    st, obs, done = carry
-    k_act, k_env = jax.random.split(k)
-    q = trainer.network.apply(params, jax.tree.map(lambda x: x[None], obs)).q
-    action = train.epsilon_greedy(k_act, q, obs.patch_mask[None], 0.0)[0]
-    st2, ts = env.step(k_env, st, action, env_params)
-    same = (jnp.all(st2.agent_cell == st.agent_cell) & (st2.yaw == st.yaw)
-            & (st2.pitch == st.pitch) & (st2.held == st.held)
-            & jnp.all(jnp.stack([jnp.all(a == b) for a, b in
-                                 zip(jax.tree.leaves(st2.objects), jax.tree.leaves(st.objects))])))
-    held, placed = stages(st2.objects, kinds, receptacle)
-    record = dict(cell=st.agent_cell, yaw=st.yaw, pitch=st.pitch, held=st.held, action=action,
-                  object_index=obs.object_index, unchanged=same, stage_held=held,
-                  stage_placed=placed, done=done)
-    return (st2, ts.observation, done | ts.terminated), record
-
-  (_, _, done), rec = jax.lax.scan(body, (st, ts.observation, False),
-                                   jax.random.split(key, STEPS))
+  _, _, done, rec = greedy_episode(trainer, params, key, STEPS, record)
   return done, rec
 
 

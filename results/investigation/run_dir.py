@@ -28,3 +28,34 @@ def finishing_action_name(obj_types, action, object_index) -> str:
   slot, kind = O.decode_interaction(int(action))
   name = O.ObjType(obj_types[object_index[slot]]).name if object_index[slot] >= 0 else "?"
   return f"{O.Interaction(kind).name} {name}"
+
+
+def same_state(a, b):
+  """Whether two env states have the same pose, held object and object table: an action
+  between them changed nothing, so a greedy policy repeats it forever."""
+  return (jnp.all(a.agent_cell == b.agent_cell) & (a.yaw == b.yaw) & (a.pitch == b.pitch)
+          & (a.held == b.held)
+          & jnp.all(jnp.stack([jnp.all(x == y) for x, y in
+                               zip(jax.tree.leaves(a.objects), jax.tree.leaves(b.objects))])))
+
+
+def greedy_episode(trainer, params, key, steps, record=None):
+  """A greedy (epsilon 0) episode of `steps` steps from the spawn of the first half of
+  split(key), without auto-reset -> (final env state, final observation, done, records).
+  record(state, next_state, obs, action, done) gives a pytree per step (None: none)."""
+  env, env_params = trainer.env, trainer.env_params
+  k_reset, key = jax.random.split(key)
+  st, ts = env.reset(k_reset, env_params)
+
+  def body(carry, k):
+    st, obs, done = carry
+    k_act, k_env = jax.random.split(k)
+    q = trainer.network.apply(params, jax.tree.map(lambda x: x[None], obs)).q
+    action = train.epsilon_greedy(k_act, q, obs.patch_mask[None], 0.0)[0]
+    st2, ts = env.step(k_env, st, action, env_params)
+    out = None if record is None else record(st, st2, obs, action, done)
+    return (st2, ts.observation, done | ts.terminated), out
+
+  (st, obs, done), records = jax.lax.scan(body, (st, ts.observation, False),
+                                          jax.random.split(key, steps))
+  return st, obs, done, records

@@ -26,7 +26,7 @@ from roma_jax.env import oracle
 
 sys.path.insert(0, "results/investigation")
 from random_stages import STAGES, STEPS, stages  # noqa: E402
-from run_dir import finishing_action_name, load_run  # noqa: E402
+from run_dir import finishing_action_name, greedy_episode, load_run, same_state  # noqa: E402
 
 ORACLE_STEPS = 100
 
@@ -36,16 +36,16 @@ ckpt = sys.argv[3] if len(sys.argv) > 3 else None
 trainer, seeds, state = load_run(logdir, ckpt)
 cfg, env, env_params = trainer.config, trainer.env, trainer.env_params
 kinds, receptacle = STAGES[cfg.task]
+# The oracle's plan step is read off the task stage: 0 until a task object is held, 1 while
+# it is, 2 once it is in its receptacle. That fits three-step plans such as toast_bread's
+# (Pickup, Put, ToggleOn).
+plan_steps = int(np.sum(np.asarray(env_params.plan_interaction) >= 0))  # -1 pads the plan
+if plan_steps != 3:
+  sys.exit(f"stall_values.py: {cfg.task}'s plan has {plan_steps} steps; the stage -> plan "
+           "step map here is for three-step plans (toast_bread)")
 print(f"{ckpt or logdir + '/checkpoint.msgpack'}: env_steps "
       f"{np.asarray(state.env_steps).tolist()}, {episodes} greedy episodes of {STEPS} steps "
       f"per seed (those of greedy_stalls.py); gamma {cfg.gamma}")
-
-
-def same_state(a, b):
-  return (jnp.all(a.agent_cell == b.agent_cell) & (a.yaw == b.yaw) & (a.pitch == b.pitch)
-          & (a.held == b.held)
-          & jnp.all(jnp.stack([jnp.all(x == y) for x, y in
-                               zip(jax.tree.leaves(a.objects), jax.tree.leaves(b.objects))])))
 
 
 def oracle_return(env_state, plan_step, key):
@@ -71,20 +71,9 @@ def oracle_return(env_state, plan_step, key):
 
 @jax.jit
 def episode(params, key):
-  k_reset, k_oracle, key = jax.random.split(key, 3)
-  st, ts = env.reset(k_reset, env_params)
-
-  def body(carry, k):
-    st, obs, done = carry
-    k_act, k_env = jax.random.split(k)
-    q = trainer.network.apply(params, jax.tree.map(lambda x: x[None], obs)).q
-    action = train.epsilon_greedy(k_act, q, obs.patch_mask[None], 0.0)[0]
-    st2, ts = env.step(k_env, st, action, env_params)
-    return (st2, ts.observation, done | ts.terminated), None
-
-  # greedy_stalls.py's key split, so these are its episodes.
-  (st, obs, done), _ = jax.lax.scan(body, (st, ts.observation, False),
-                                    jax.random.split(key, STEPS))
+  # greedy_stalls.py's episodes: the same reset key, deterministic dynamics.
+  st, obs, done, _ = greedy_episode(trainer, params, key, STEPS)
+  k_oracle = jax.random.fold_in(key, 1)
   q = trainer.network.apply(params, jax.tree.map(lambda x: x[None], obs)).q[0]
   valid = train.valid_action_mask(obs.patch_mask)
   q = jnp.where(valid, q, -jnp.inf)
