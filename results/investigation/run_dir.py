@@ -3,6 +3,7 @@ import json
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from roma_jax import checkpoint, train
 from roma_jax.env import objects as O
@@ -59,3 +60,12 @@ def greedy_episode(trainer, params, key, steps, record=None):
   (st, obs, done), records = jax.lax.scan(body, (st, ts.observation, False),
                                           jax.random.split(key, steps))
   return st, obs, done, records
+
+
+def pose_key(loc, cell_size):
+  """int64 [...]: one number per pose (cell, yaw, pitch) of stored `loc`s [..., 6] (x, y,
+  z in metres, pitch, yaw, roll in degrees); the held object is not part of it."""
+  loc = np.asarray(loc)
+  cell = np.floor(loc[..., :2] / cell_size).astype(np.int64)
+  return (((cell[..., 0] * 1000 + cell[..., 1]) * 8 + np.round(loc[..., 4] / 90) % 4) * 8
+          + np.round(loc[..., 3] / 30) + 2).astype(np.int64)

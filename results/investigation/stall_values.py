@@ -26,7 +26,8 @@ from roma_jax.env import oracle
 
 sys.path.insert(0, "results/investigation")
 from random_stages import STAGES, STEPS, stages  # noqa: E402
-from run_dir import finishing_action_name, greedy_episode, load_run, same_state  # noqa: E402
+from run_dir import (finishing_action_name, greedy_episode, load_run, pose_key,  # noqa: E402
+                     same_state)
 
 ORACLE_STEPS = 100
 
@@ -87,12 +88,6 @@ def episode(params, key):
               loc=obs.loc, object_index=obs.object_index)
 
 
-def pose_key(loc):
-  cell = np.floor(np.asarray(loc)[..., :2] / cfg.cell_size).astype(np.int64)
-  return (((cell[..., 0] * 1000 + cell[..., 1]) * 8 + np.round(loc[..., 4] / 90) % 4) * 8
-          + np.round(loc[..., 3] / 30) + 2).astype(np.int64)
-
-
 def name(action, object_index):
   if action < O.NUM_NAV:
     return O.Nav(int(action)).name
@@ -110,7 +105,7 @@ for i, s in enumerate(seeds):
     continue
   buf = sub.buffer
   held = np.asarray(rb.sampleable_mask(buf))
-  keys = pose_key(np.asarray(buf.frames.loc))
+  keys = pose_key(buf.frames.loc, cfg.cell_size)
   actions = np.asarray(buf.action)
   gaps, oracle_gaps, true_gaps, oracle_ranks = [], [], [], []
   pose_frames, stall_pairs, oracle_pairs = [], [], []
@@ -121,7 +116,7 @@ for i, s in enumerate(seeds):
     gap = q[g] - others.max()
     true_gap = 0.04 + (1 - cfg.gamma) * r["oracle_value"][e]   # V*(s) >= the oracle return
     rank = int((q > q[a_o]).sum())   # 0: the oracle's action is greedy
-    here = held & (keys == pose_key(r["loc"][e]))
+    here = held & (keys == pose_key(r["loc"][e], cfg.cell_size))
     n_pose, n_stall, n_oracle = here.sum(), (here & (actions == g)).sum(), \
         (here & (actions == a_o)).sum()
     gaps.append(gap)

@@ -24,7 +24,7 @@ from roma_jax.agent import objectives
 from roma_jax.env import objects as O
 
 sys.path.insert(0, "results/investigation")
-from run_dir import load_run  # noqa: E402
+from run_dir import load_run, pose_key  # noqa: E402
 
 RETURN_LOW, RETURN_HIGH = -4.0, 1.0   # -0.04 / (1 - 0.99) and the success reward
 
@@ -65,10 +65,7 @@ def measure(params, target_params, buffer, key, kind):
 def pose_counts(buffer):
   """(int [num_envs, length]: how many sampleable frames of this replay hold each frame's
   pose, sampleable mask, number of distinct poses among them)."""
-  loc = np.asarray(buffer.frames.loc)                        # [E, L, 6]: x, y, z, pitch, yaw
-  cell = np.floor(loc[..., :2] / cfg.cell_size).astype(np.int64)
-  key = (((cell[..., 0] * 1000 + cell[..., 1]) * 8 + np.round(loc[..., 4] / 90) % 4) * 8
-         + np.round(loc[..., 3] / 30) + 2).astype(np.int64)
+  key = pose_key(buffer.frames.loc, cfg.cell_size)           # [E, L]
   held = np.asarray(rb.sampleable_mask(buffer))
   values, counts = np.unique(key[held], return_counts=True)
   at = np.minimum(np.searchsorted(values, key), values.size - 1)
