@@ -276,6 +276,13 @@ def object_model_forecast(network, params, out, batch: rb.Transition):
   return forecast, is_interaction
 
 
+def epsilon_at(config: TrainConfig, env_steps):
+  """The exploration epsilon after env_steps samples: linear from epsilon_start at 0 to
+  epsilon_end at epsilon_decay_steps, then constant (C.1)."""
+  frac = jnp.clip(env_steps / config.epsilon_decay_steps, 0.0, 1.0)
+  return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
+
+
 def importance_exponent_at(config: TrainConfig, env_steps):
   """Prioritized replay's importance-sampling exponent after env_steps samples: linear
   from importance_exponent_start at 0 to importance_exponent_end at total_steps."""
@@ -372,10 +379,6 @@ def make_train(config: TrainConfig):
   v_reset = jax.vmap(wrapper.reset, in_axes=(0, None))
   v_step = jax.vmap(wrapper.step, in_axes=(0, 0, 0, None))
 
-  def epsilon_at(env_steps):
-    frac = jnp.clip(env_steps / config.epsilon_decay_steps, 0.0, 1.0)
-    return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
-
   use_oracle = config.oracle_episodes > 0   # static: the paper's graph is unchanged at 0
   v_oracle = jax.vmap(oracle.oracle_action, in_axes=(None, None, 0, 0))
 
@@ -407,7 +410,7 @@ def make_train(config: TrainConfig):
       state, stats = carry
       key, k_act, k_env = jax.random.split(state.key, 3)
       q = network.apply(state.params, state.obs).q
-      eps = epsilon_at(state.env_steps)
+      eps = epsilon_at(config, state.env_steps)
       actions = epsilon_greedy(k_act, q, state.obs.patch_mask, eps)
       by_agent = jnp.ones(n, bool)
       if use_oracle:
@@ -492,7 +495,7 @@ def make_train(config: TrainConfig):
     metrics = jax.tree.map(jnp.mean, metrics)
     episodes = jnp.maximum(stats["episodes"], 1)
     metrics.update(env_steps=state.env_steps, updates=state.updates,
-                   epsilon=epsilon_at(state.env_steps), train_episodes=stats["episodes"],
+                   epsilon=epsilon_at(config, state.env_steps), train_episodes=stats["episodes"],
                    train_success_rate=stats["successes"] / episodes,
                    train_return=stats["return_sum"] / episodes,
                    interaction_fraction=stats["interactions"] / config.samples_per_step)

@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from roma_jax import train
+
 sys.path.insert(0, "results/investigation")
 from run_dir import load_run  # noqa: E402
 
@@ -21,8 +23,7 @@ epsilons = [float(e) for e in (sys.argv[2] if len(sys.argv) > 2 else "0,0.1,0.3,
 repeats = int(sys.argv[3]) if len(sys.argv) > 3 else 3
 trainer, seeds, state = load_run(logdir, sys.argv[4] if len(sys.argv) > 4 else None)
 cfg = trainer.config
-end_epsilon = cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * min(
-    1.0, cfg.total_steps / cfg.epsilon_decay_steps)
+end_epsilon = float(train.epsilon_at(cfg, cfg.total_steps))
 print(f"{logdir}: env_steps {np.asarray(state.env_steps).tolist()}, {repeats} x "
       f"{cfg.eval_frames} frames per seed and epsilon (training epsilon at the end: "
       f"{end_epsilon:.2f})")
