@@ -65,6 +65,8 @@ flags.DEFINE_integer("n_step", None, "Beyond the paper (eq. 1 is one-step): rewa
 flags.DEFINE_float("advantage_learning", None, "Beyond the paper: advantage learning's "
                    "alpha (Bellemare et al. 2016), y - alpha (max_b Q_old(s, b) - "
                    "Q_old(s, a)), in [0, 1) (default 0, off; they use 0.9).")
+flags.DEFINE_integer("advantage_learning_from", None, "Beyond the paper: samples before "
+                     "which advantage learning's alpha is 0 (default 0: from the start).")
 flags.DEFINE_bool("prioritized_replay", None, "Beyond the paper (uniform replay): "
                   "proportional prioritized replay (Schaul et al. 2016).")
 flags.DEFINE_float("priority_exponent", None, "Prioritized replay: alpha in "
@@ -92,7 +94,8 @@ _OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "coll
               "num_envs", "batch_size", "replay_capacity", "gamma", "target_smoothing",
               "max_grad_norm", "epsilon_decay_steps", "eval_every", "eval_frames",
               "model_beta", "model_tau", "model_clip", "max_episode_steps", "cell_size",
-              "oracle_episodes", "q_init", "n_step", "advantage_learning", "prioritized_replay",
+              "oracle_episodes", "q_init", "n_step", "advantage_learning",
+              "advantage_learning_from", "prioritized_replay",
               "priority_exponent", "importance_exponent_start", "importance_exponent_end",
               "object_norm", "model_kernel", "curiosity_scale")
 

@@ -99,6 +99,11 @@ class TrainConfig:
   # other action's gap by 1 / (1 - alpha). Costs one more target-network pass per update.
   # 0 = off (the paper's); Bellemare et al. use 0.9.
   advantage_learning: float = 0.0
+  # Samples before which alpha is 0 (the plain target). Through the target network, each
+  # non-greedy action's value approaches its own target 1 / (1 - alpha) times slower, so a
+  # rare early reward is learned later; this lets it reach the values first (learning.md
+  # sec. 54). 0 = from the start.
+  advantage_learning_from: int = 0
   # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
   # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
   # importance-sampling exponent annealed linearly from importance_exponent_start to
@@ -184,6 +189,12 @@ class TrainConfig:
     if not (math.isfinite(self.advantage_learning) and 0.0 <= self.advantage_learning < 1.0):
       raise ValueError(f"advantage_learning (alpha) must be in [0, 1), got "
                        f"{self.advantage_learning}")
+    if self.advantage_learning_from < 0:
+      raise ValueError(f"advantage_learning_from must be >= 0 samples, got "
+                       f"{self.advantage_learning_from}")
+    if self.advantage_learning_from > 0 and self.advantage_learning == 0.0:
+      raise ValueError(f"advantage_learning_from={self.advantage_learning_from} needs "
+                       f"advantage_learning (alpha) > 0; it is 0 (off)")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -291,12 +302,20 @@ def importance_exponent_at(config: TrainConfig, env_steps):
           + frac * (config.importance_exponent_end - config.importance_exponent_start))
 
 
-def make_loss(config: TrainConfig, network):
-  """loss_fn(params, target_params, batch, key) -> (L = L_DQN + beta L_model (eq. 9),
-  (metrics, td_error [B])). metrics holds dqn_loss and, for roma, model_loss as
-  differentiable values, so each term's gradient can be taken on its own."""
+def advantage_learning_at(config: TrainConfig, env_steps):
+  """Advantage learning's alpha after env_steps samples: 0 before
+  advantage_learning_from, config.advantage_learning from then on."""
+  return jnp.where(env_steps >= config.advantage_learning_from,
+                   jnp.float32(config.advantage_learning), jnp.float32(0.0))
 
-  def loss_fn(params, target_params, batch: rb.Transition, key):
+
+def make_loss(config: TrainConfig, network):
+  """loss_fn(params, target_params, batch, key, advantage_learning=None) -> (L = L_DQN +
+  beta L_model (eq. 9), (metrics, td_error [B])). metrics holds dqn_loss and, for roma,
+  model_loss as differentiable values, so each term's gradient can be taken on its own.
+  advantage_learning: alpha for this update (advantage_learning_at); None = the config's."""
+
+  def loss_fn(params, target_params, batch: rb.Transition, key, advantage_learning=None):
     out = network.apply(params, batch.obs)
     out_next = network.apply(params, batch.next_obs)          # Double-Q argmax and z_{t+1}
     model_metrics = {}  # reported after dqn_loss and q_mean, the metrics.csv column order
@@ -322,7 +341,8 @@ def make_loss(config: TrainConfig, network):
       model_metrics["intrinsic_reward"] = (jnp.sum(intrinsic * batch.weight)
                                            / jnp.maximum(jnp.sum(batch.weight), 1.0))
     # Advantage learning (beyond the paper; see TrainConfig) reads Q_old(s_t, .).
-    advantage = dict(advantage_learning=config.advantage_learning, q_target=(
+    alpha = config.advantage_learning if advantage_learning is None else advantage_learning
+    advantage = dict(advantage_learning=alpha, q_target=(
         network.apply(target_params, batch.obs).q if config.advantage_learning else None))
     if config.n_step == 1:                                    # eq. 1
       out_target = network.apply(target_params, batch.next_obs)
@@ -348,13 +368,15 @@ def make_loss(config: TrainConfig, network):
 
 
 def make_gradient_step(config: TrainConfig, loss_fn, optimizer):
-  """gradient_step(params, target_params, opt_state, batch, key) -> (params,
-  target_params, opt_state, metrics, td_error [B]): one update of L = L_DQN + beta L_model (eq. 9,
-  `loss_fn` from make_loss) and the soft target update (Algorithm 1, lines 5-12)."""
+  """gradient_step(params, target_params, opt_state, batch, key, advantage_learning=None)
+  -> (params, target_params, opt_state, metrics, td_error [B]): one update of L = L_DQN +
+  beta L_model (eq. 9, `loss_fn` from make_loss) and the soft target update (Algorithm 1,
+  lines 5-12)."""
 
-  def gradient_step(params, target_params, opt_state, batch: rb.Transition, key):
-    grads, (metrics, td_error) = jax.grad(loss_fn, has_aux=True)(params, target_params,
-                                                                 batch, key)
+  def gradient_step(params, target_params, opt_state, batch: rb.Transition, key,
+                    advantage_learning=None):
+    grads, (metrics, td_error) = jax.grad(loss_fn, has_aux=True)(
+        params, target_params, batch, key, advantage_learning)
     updates, opt_state = optimizer.update(grads, opt_state, params)
     params = optax.apply_updates(params, updates)
     # Soft target update after every gradient step (C.1, Algorithm 1 line 12).
@@ -455,7 +477,7 @@ def make_train(config: TrainConfig):
   loss_fn = make_loss(config, network)
   gradient_step = make_gradient_step(config, loss_fn, optimizer)
 
-  def update(buffer: rb.ReplayBuffer, importance_exponent, learner, _):
+  def update(buffer: rb.ReplayBuffer, importance_exponent, advantage_learning, learner, _):
     params, target_params, opt_state, key, priority, max_priority = learner
     key, k_sample, k_loss = jax.random.split(key, 3)
     if config.prioritized_replay:
@@ -467,7 +489,7 @@ def make_train(config: TrainConfig):
       batch = rb.replay_sample(buffer, k_sample, config.batch_size, n_step=config.n_step,
                                gamma=config.gamma)
     params, target_params, opt_state, metrics, td_error = gradient_step(
-        params, target_params, opt_state, batch, k_loss)
+        params, target_params, opt_state, batch, k_loss, advantage_learning)
     if config.prioritized_replay:
       priority, max_priority = rb.replay_update_priorities(
           priority, max_priority, env_idx, slot_idx, td_error, batch.weight,
@@ -484,9 +506,12 @@ def make_train(config: TrainConfig):
     # differ only in their length share one compilation (and the XLA compilation cache).
     importance_exponent = (importance_exponent_at(config, state.env_steps)
                            if config.prioritized_replay else jnp.float32(1.0))
+    # A delayed start reads the step count; otherwise alpha stays the config's constant.
+    advantage_learning = (advantage_learning_at(config, state.env_steps)
+                          if config.advantage_learning_from else None)
     learner, metrics = jax.lax.scan(
-        functools.partial(update, state.buffer, importance_exponent), learner, None,
-        length=config.updates_per_collect)
+        functools.partial(update, state.buffer, importance_exponent, advantage_learning),
+        learner, None, length=config.updates_per_collect)
     params, target_params, opt_state, key, priority, max_priority = learner
     state = state.replace(params=params, target_params=target_params, opt_state=opt_state,
                           key=key, updates=state.updates + config.updates_per_collect,

@@ -361,6 +361,22 @@ def test_advantage_learning_target_by_hand():
     double_dqn_loss(*args, advantage_learning=0.9)
 
 
+def test_advantage_learning_takes_a_traced_alpha():
+  # A delayed start passes alpha as an array under jit: 0 gives eq. 1's target exactly,
+  # and 0.9 the same target as the Python float.
+  q = jnp.zeros((2, 3))
+  q_next = jnp.array([[0.0, 1.0, 2.0], [1.0, 0.0, 0.0]])
+  q_old = jnp.array([[1.0, 3.0, -jnp.inf], [2.0, 2.0, 0.5]])
+  args = (q, q_next, q_next, jnp.array([0, 2]), jnp.array([1.0, -0.5]),
+          jnp.array([False, False]), 0.5)
+  target = jax.jit(lambda alpha: double_dqn_loss(*args, q_target=q_old,
+                                                 advantage_learning=alpha)[1]["target"])
+  np.testing.assert_array_equal(target(jnp.float32(0.0)), double_dqn_loss(*args)[1]["target"])
+  np.testing.assert_allclose(
+      target(jnp.float32(0.9)),
+      double_dqn_loss(*args, q_target=q_old, advantage_learning=0.9)[1]["target"], rtol=1e-6)
+
+
 @pytest.mark.parametrize("alpha", [0.0, 0.5, 0.9])
 def test_advantage_learning_widens_the_gap_to_a_no_op(alpha):
   # Toast-like chain: from s0 "go" reaches s1, from s1 "go" succeeds (+1, terminal); "stay"

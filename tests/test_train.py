@@ -152,6 +152,29 @@ def test_advantage_learning_reaches_the_dqn_target(trainer):
     np.testing.assert_allclose(td(0.5) - td(0.0), 0.5 * gap, rtol=1e-5, atol=1e-6)
 
 
+def test_advantage_learning_from_delays_alpha():
+  # Alpha is 0 until advantage_learning_from samples, then the config's: a train step
+  # before the start gives alpha 0's params, and one from it on the constant alpha's.
+  first = TINY.samples_per_step  # env_steps when the first update phase runs
+  np.testing.assert_allclose(
+      [train.advantage_learning_at(TINY.replace(advantage_learning=0.5,
+                                                advantage_learning_from=first), steps)
+       for steps in (0, first - 1, first, 10 * first)], [0.0, 0.0, 0.5, 0.5])
+
+  def first_step_params(**kw):
+    trainer = train.make_train(TINY.replace(**kw))
+    state, _ = jax.jit(trainer.train_step)(jax.jit(trainer.init)(jax.random.key(4)))
+    return state.params
+
+  plain, constant = first_step_params(), first_step_params(advantage_learning=0.9)
+  before = first_step_params(advantage_learning=0.9, advantage_learning_from=first + 1)
+  at = first_step_params(advantage_learning=0.9, advantage_learning_from=first)
+  chex.assert_trees_all_close(before, plain, rtol=1e-6, atol=1e-7)
+  chex.assert_trees_all_close(at, constant, rtol=1e-6, atol=1e-7)
+  gap = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), plain, constant)
+  assert max(jax.tree.leaves(gap)) > 1e-6  # alpha does change this step's update
+
+
 def test_model_kernel_reaches_the_object_model_loss(trainer):
   # The config's kernel is the one the loss uses: on the same params, batch and key,
   # cosine gives the loss objectives computes on unit vectors, and differs from dot.
@@ -295,6 +318,10 @@ def test_bad_config_values():
   for alpha in (1.0, -0.1, float("nan")):
     with pytest.raises(ValueError, match=r"advantage_learning \(alpha\) must be in \[0, 1\)"):
       TINY.replace(advantage_learning=alpha).validate()
+  with pytest.raises(ValueError, match="advantage_learning_from must be >= 0 samples"):
+    TINY.replace(advantage_learning=0.5, advantage_learning_from=-1).validate()
+  with pytest.raises(ValueError, match=r"needs advantage_learning \(alpha\) > 0"):
+    TINY.replace(advantage_learning_from=100).validate()
   with pytest.raises(ValueError, match="priority_exponent must be >= 0"):
     TINY.replace(priority_exponent=-1.0).validate()
   with pytest.raises(ValueError, match=r"importance_exponent_start must be in \[0, 1\]"):

@@ -41,9 +41,12 @@ def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminate
   bootstrap = jnp.logical_not(terminated.astype(bool)) & jnp.isfinite(next_value)
   next_value = jnp.where(bootstrap, next_value, 0.0)
   target = rewards.astype(jnp.float32) + gamma * next_value
-  if advantage_learning:
-    if q_target is None:
-      raise ValueError("advantage_learning > 0 needs q_target, Q_old(s, .)")
+  # alpha may be traced (a delayed start, TrainConfig.advantage_learning_from): then the
+  # term is applied whenever q_target is given, and alpha 0 leaves eq. 1's target.
+  traced = isinstance(advantage_learning, jax.Array)
+  if not traced and advantage_learning and q_target is None:
+    raise ValueError("advantage_learning > 0 needs q_target, Q_old(s, .)")
+  if q_target is not None and (traced or advantage_learning):
     taken_old = jnp.take_along_axis(q_target, actions.astype(jnp.int32)[:, None], axis=-1)[:, 0]
     # A real sample took a valid action, so its gap is finite (fillers are masked below);
     # padded entries (-inf) never win the max.
