@@ -99,10 +99,10 @@ class TrainConfig:
   # other action's gap by 1 / (1 - alpha). Costs one more target-network pass per update.
   # 0 = off (the paper's); Bellemare et al. use 0.9.
   advantage_learning: float = 0.0
-  # Samples before which alpha is 0 (the plain target). Through the target network, each
-  # non-greedy action's value approaches its own target 1 / (1 - alpha) times slower, so a
-  # rare early reward is learned later; this lets it reach the values first (learning.md
-  # sec. 54). 0 = from the start.
+  # Samples before which alpha is 0 (the plain target). Through the target network, a
+  # non-greedy action's value nears its fixed point with a 1 / (1 - alpha) times longer time
+  # constant, so a new reward turns greedy later (a 6-state chain: 2.1x later at 0.9,
+  # learning.md sec. 54); this lets the sparse reward reach the values first. 0 = at once.
   advantage_learning_from: int = 0
   # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
   # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
