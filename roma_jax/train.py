@@ -104,6 +104,12 @@ class TrainConfig:
   # constant, so a new reward turns greedy later (a 6-state chain: 2.1x later at 0.9,
   # learning.md sec. 54); this lets the sparse reward reach the values first. 0 = at once.
   advantage_learning_from: int = 0
+  # Beyond the paper: clip the bootstrapped value Q_old(s_{t+L}, a') to the range every
+  # discounted return of the task lies in, [step_penalty / (1 - gamma), success_reward] =
+  # [-4, 1] (objectives.return_bounds). A diverging seed's values sink below -4, a value no
+  # policy has, and its targets follow them (learning.md sec. 51); the clip cuts that
+  # loop at the bootstrap. False = the paper's target.
+  clip_bootstrap: bool = False
   # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
   # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
   # importance-sampling exponent annealed linearly from importance_exponent_start to
@@ -195,6 +201,8 @@ class TrainConfig:
     if self.advantage_learning_from > 0 and self.advantage_learning == 0.0:
       raise ValueError(f"advantage_learning_from={self.advantage_learning_from} needs "
                        f"advantage_learning (alpha) > 0; it is 0 (off)")
+    if not isinstance(self.clip_bootstrap, bool):
+      raise ValueError(f"clip_bootstrap must be True or False, got {self.clip_bootstrap!r}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -309,11 +317,12 @@ def advantage_learning_at(config: TrainConfig, env_steps):
                    jnp.float32(config.advantage_learning), jnp.float32(0.0))
 
 
-def make_loss(config: TrainConfig, network):
+def make_loss(config: TrainConfig, network, value_bounds=None):
   """loss_fn(params, target_params, batch, key, advantage_learning=None) -> (L = L_DQN +
   beta L_model (eq. 9), (metrics, td_error [B])). metrics holds dqn_loss and, for roma,
   model_loss as differentiable values, so each term's gradient can be taken on its own.
-  advantage_learning: alpha for this update (advantage_learning_at); None = the config's."""
+  advantage_learning: alpha for this update (advantage_learning_at); None = the config's.
+  value_bounds: (low, high) for the bootstrapped value (TrainConfig.clip_bootstrap)."""
 
   def loss_fn(params, target_params, batch: rb.Transition, key, advantage_learning=None):
     out = network.apply(params, batch.obs)
@@ -343,7 +352,8 @@ def make_loss(config: TrainConfig, network):
     # Advantage learning (beyond the paper; see TrainConfig) reads Q_old(s_t, .).
     alpha = config.advantage_learning if advantage_learning is None else advantage_learning
     advantage = dict(advantage_learning=alpha, q_target=(
-        network.apply(target_params, batch.obs).q if config.advantage_learning else None))
+        network.apply(target_params, batch.obs).q if config.advantage_learning else None),
+        value_bounds=value_bounds)
     if config.n_step == 1:                                    # eq. 1
       out_target = network.apply(target_params, batch.next_obs)
       dqn_loss, dqn_aux = objectives.double_dqn_loss(
@@ -474,7 +484,9 @@ def make_train(config: TrainConfig):
     return state, stats
 
   # ------------------------------------------------------------------ learning
-  loss_fn = make_loss(config, network)
+  value_bounds = (objectives.return_bounds(env.config.success_reward, env.config.step_penalty,
+                                          config.gamma) if config.clip_bootstrap else None)
+  loss_fn = make_loss(config, network, value_bounds)
   gradient_step = make_gradient_step(config, loss_fn, optimizer)
 
   def update(buffer: rb.ReplayBuffer, importance_exponent, advantage_learning, learner, _):

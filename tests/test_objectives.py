@@ -10,7 +10,7 @@ import numpy as np
 import optax
 import pytest
 
-from roma_jax.agent import (contrastive_object_loss, double_dqn_loss,
+from roma_jax.agent import (contrastive_object_loss, double_dqn_loss, return_bounds,
                             sample_negative_indices, select_positives)
 
 B, N, D, K = 4, 6, 8, 5
@@ -398,6 +398,38 @@ def test_advantage_learning_widens_the_gap_to_a_no_op(alpha):
   np.testing.assert_allclose(table[:, go] - table[:, stay],
                              (0.04 + (1 - gamma) * np.array([v0, v1])) / (1 - alpha),
                              atol=1e-3)
+
+
+def test_return_bounds_hold_every_return():
+  # Each step pays the penalty until a terminal success: every discounted return lies
+  # between "never succeed" (-0.04 / (1 - 0.99) = -4) and "succeed now" (+1).
+  low, high = return_bounds(1.0, -0.04, 0.99)
+  np.testing.assert_allclose((low, high), (-4.0, 1.0))
+  for k in (0, 1, 10, 100, 10_000):
+    ret = sum(-0.04 * 0.99 ** j for j in range(k)) + 0.99 ** k * 1.0
+    assert low - 1e-9 <= ret <= high + 1e-9
+  np.testing.assert_allclose(return_bounds(-1.0, 0.1, 0.5), (-1.0, 0.2))  # either order
+
+
+def test_value_bounds_clip_the_bootstrap_only():
+  # The bootstrapped value Q_old(s', a') is clipped into the bounds; rewards, episode ends
+  # and advantage learning's term (applied after) are not, so a target may leave them.
+  q = jnp.zeros((4, 2))
+  q_next_online = jnp.array([[0.0, 1.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
+  q_next_target = jnp.array([[0.0, 20.0], [-10.0, 0.0], [0.0, 0.5], [0.0, -30.0]])
+  args = (q, q_next_online, q_next_target, jnp.array([0, 0, 0, 1]),
+          jnp.array([-0.04, -0.04, 2.0, 1.0]), jnp.array([False, False, False, True]), 0.9)
+  _, plain = double_dqn_loss(*args)
+  np.testing.assert_allclose(plain["target"], [-0.04 + 18.0, -0.04 - 9.0, 2.45, 1.0],
+                             rtol=1e-6)
+  _, clipped = double_dqn_loss(*args, value_bounds=(-4.0, 1.0))
+  np.testing.assert_allclose(clipped["target"], [-0.04 + 0.9, -0.04 - 3.6, 2.45, 1.0],
+                             rtol=1e-6)
+  q_old = jnp.array([[0.0, 3.0], [0.0, 0.0], [1.0, 1.0], [0.0, 0.0]])
+  _, al = double_dqn_loss(*args, value_bounds=(-4.0, 1.0), q_target=q_old,
+                          advantage_learning=0.5)
+  np.testing.assert_allclose(al["target"], clipped["target"] - np.array([1.5, 0, 0, 0]),
+                             rtol=1e-6)
 
 
 def test_double_dqn_loss_takes_per_sample_discounts():

@@ -152,6 +152,32 @@ def test_advantage_learning_reaches_the_dqn_target(trainer):
     np.testing.assert_allclose(td(0.5) - td(0.0), 0.5 * gap, rtol=1e-5, atol=1e-6)
 
 
+def test_clip_bootstrap_reaches_the_dqn_target():
+  # With every Q-value started at -10, below the lowest return (-4), the plain 1-step
+  # targets bootstrap from about -10 and the clipped ones from exactly -4.
+  low_q = TINY.replace(q_init=-10.0)
+  trainer = train.make_train(low_q)
+  state = jax.jit(trainer.init)(jax.random.key(4))
+  state, _ = jax.jit(trainer.train_step)(state)
+  batch = rb.replay_sample(state.buffer, jax.random.key(1), 32)
+  real = np.asarray(batch.weight) > 0
+  bootstraps = ~np.asarray(batch.terminated) & real
+  assert bootstraps.sum() >= 8
+  q_taken = np.asarray(jnp.take_along_axis(
+      trainer.network.apply(state.params, batch.obs).q, batch.action[:, None], 1)[:, 0])
+
+  def targets(**kw):
+    tr = train.make_train(low_q.replace(**kw))
+    td = tr.loss(state.params, state.target_params, batch, jax.random.key(2))[1][1]
+    return q_taken - np.asarray(td)
+
+  reward, gamma = np.asarray(batch.reward), low_q.gamma
+  plain, clipped = targets(), targets(clip_bootstrap=True)
+  assert (plain[bootstraps] - reward[bootstraps] < gamma * -9.0).all()
+  expected = reward + np.where(bootstraps, gamma * -4.0, 0.0)
+  np.testing.assert_allclose(clipped[real], expected[real], rtol=1e-5, atol=1e-5)
+
+
 def test_advantage_learning_from_delays_alpha():
   # Alpha is 0 until advantage_learning_from samples, then the config's: a train step
   # before the start gives alpha 0's params, and one from it on the constant alpha's.
@@ -322,6 +348,8 @@ def test_bad_config_values():
     TINY.replace(advantage_learning=0.5, advantage_learning_from=-1).validate()
   with pytest.raises(ValueError, match=r"needs advantage_learning \(alpha\) > 0"):
     TINY.replace(advantage_learning_from=100).validate()
+  with pytest.raises(ValueError, match="clip_bootstrap must be True or False"):
+    TINY.replace(clip_bootstrap=1).validate()
   with pytest.raises(ValueError, match="priority_exponent must be >= 0"):
     TINY.replace(priority_exponent=-1.0).validate()
   with pytest.raises(ValueError, match=r"importance_exponent_start must be in \[0, 1\]"):

@@ -1,5 +1,6 @@
 """Where do a run's Q-values leave the range of reachable returns? Per seed, on uniform and
-prioritized replay batches: Q(s, a), its n-step Double DQN target and the bootstrapped
+prioritized replay batches: Q(s, a), its n-step Double DQN target (with advantage
+learning's term at the seed's alpha where the run uses it) and the bootstrapped
 value Q_target(s_{t+L}, argmax_a Q(s_{t+L}, a)), split by how often the replay holds the
 bootstrap state's pose, and how concentrated the replay priorities are (issue 4,
 learning.md sec. 51).
@@ -20,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from roma_jax import replay as rb
+from roma_jax import train
 from roma_jax.agent import objectives
 from roma_jax.env import objects as O
 
@@ -35,11 +37,16 @@ trainer, seeds, state = load_run(logdir, ckpt)
 cfg, net = trainer.config, trainer.network
 print(f"{ckpt or logdir + '/checkpoint.msgpack'}: agent {cfg.agent}, env_steps "
       f"{np.asarray(state.env_steps).tolist()}, n_step {cfg.n_step}, {num_batches} batches of "
-      f"{cfg.batch_size} per kind")
+      f"{cfg.batch_size} per kind, advantage learning {cfg.advantage_learning} from "
+      f"{cfg.advantage_learning_from:,} samples")
+
+
+# The run's own bootstrap clip (TrainConfig.clip_bootstrap), if it used one.
+value_bounds = (RETURN_LOW, RETURN_HIGH) if getattr(cfg, "clip_bootstrap", False) else None
 
 
 @functools.partial(jax.jit, static_argnames="kind")
-def measure(params, target_params, buffer, key, kind):
+def measure(params, target_params, buffer, key, alpha, kind):
   def one(key):
     if kind == "prioritized":
       env_idx, slot_idx, weight = rb.replay_sample_prioritized_indices(
@@ -52,8 +59,12 @@ def measure(params, target_params, buffer, key, kind):
     q = net.apply(params, batch.obs).q
     q_boot = net.apply(params, target.obs).q
     q_boot_target = net.apply(target_params, target.obs).q
+    # The run's own target: advantage learning's term at this seed's alpha (train.py).
+    q_target = net.apply(target_params, batch.obs).q if cfg.advantage_learning else None
     _, aux = objectives.double_dqn_loss(q, q_boot, q_boot_target, batch.action, target.reward,
-                                        target.terminated, target.discount, weights=weight)
+                                        target.terminated, target.discount, weights=weight,
+                                        q_target=q_target, advantage_learning=alpha,
+                                        value_bounds=value_bounds)
     boot_value = jnp.take_along_axis(q_boot_target, aux["next_action"][:, None], axis=1)[:, 0]
     return dict(env=env_idx, slot=slot_idx, boot_slot=(slot_idx + target.steps) % buffer.length,
                 weight=weight, action=batch.action, q=aux["q_taken"], y=aux["target"],
@@ -104,8 +115,9 @@ for i, s in enumerate(seeds):
           f"top 10% {top(0.10):.1f}%; effective sample fraction (sum p)^2 / (N sum p^2) "
           f"{100 * p.sum() ** 2 / (p.size * np.sum(p ** 2)):.1f}%")
   for kind in kinds:
+    alpha = train.advantage_learning_at(cfg, sub.env_steps)
     m = jax.device_get(measure(sub.params, sub.target_params, sub.buffer, jax.random.key(11),
-                               kind))
+                               alpha, kind))
     real = m["weight"] > 0
     m = {k: v[real] for k, v in m.items()}
     nav = m["action"] < O.NUM_NAV

@@ -2,8 +2,9 @@
 from roma_jax.agent.networks import (AGENTS, NETWORK_PRESETS, NetworkConfig, QOutput,
                                      RelationalObjectDQN, make_network, masked_attention)
 from roma_jax.agent.objectives import (contrastive_object_loss, double_dqn_loss,
-                                       sample_negative_indices, select_positives)
+                                       return_bounds, sample_negative_indices,
+                                       select_positives)
 
 __all__ = ["AGENTS", "NETWORK_PRESETS", "NetworkConfig", "QOutput", "RelationalObjectDQN",
            "make_network", "masked_attention", "contrastive_object_loss", "double_dqn_loss",
-           "sample_negative_indices", "select_positives"]
+           "return_bounds", "sample_negative_indices", "select_positives"]

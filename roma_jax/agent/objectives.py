@@ -16,8 +16,17 @@ COSINE_EPS = 1e-8
 MODEL_KERNELS = ("dot", "cosine")
 
 
+def return_bounds(success_reward, step_penalty, gamma):
+  """(low, high) of every discounted return when each step pays step_penalty until a
+  terminal success pays success_reward: a return is a mix
+  (1 - gamma^k) step_penalty / (1 - gamma) + gamma^k success_reward over the step k of
+  success (k = inf: never), so it lies between those two values."""
+  forever = step_penalty / (1.0 - gamma)
+  return min(forever, success_reward), max(forever, success_reward)
+
+
 def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminated, gamma,
-                    weights=None, q_target=None, advantage_learning=0.0):
+                    weights=None, q_target=None, advantage_learning=0.0, value_bounds=None):
   """Double DQN squared TD error (eq. 1) -> (loss, aux).
 
   q, q_next_online, q_next_target [B, A] (padded actions -inf); actions int [B];
@@ -31,6 +40,11 @@ def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminate
   the target is advantage learning's (Baird 1999; Bellemare et al. 2016, with DQN's
   target network), y - alpha (max_b Q_old(s, b) - Q_old(s, a)). It keeps the greedy
   policy's values and widens the gap to every other action by 1 / (1 - alpha).
+
+  Beyond the paper: value_bounds = (low, high) clips the bootstrapped value
+  Q_old(s', a') into the range every discounted return of the task lies in
+  (return_bounds); advantage learning's term is applied after, since its values of
+  non-greedy actions may leave that range by design.
   """
   batch = q.shape[0]
   weights = jnp.ones((batch,), jnp.float32) if weights is None else weights
@@ -39,6 +53,8 @@ def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminate
   next_value = jnp.take_along_axis(q_next_target, next_action[:, None], axis=-1)[:, 0]
   # Guard: a -inf next value (only if every action were padded) must not give NaN.
   bootstrap = jnp.logical_not(terminated.astype(bool)) & jnp.isfinite(next_value)
+  if value_bounds is not None:
+    next_value = jnp.clip(next_value, *value_bounds)
   next_value = jnp.where(bootstrap, next_value, 0.0)
   target = rewards.astype(jnp.float32) + gamma * next_value
   # alpha may be traced (a delayed start, TrainConfig.advantage_learning_from): then the
