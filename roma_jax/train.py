@@ -108,7 +108,9 @@ class TrainConfig:
   # discounted return of the task lies in, [step_penalty / (1 - gamma), success_reward] =
   # [-4, 1] (objectives.return_bounds). A diverging seed's values sink below -4, a value no
   # policy has, and its targets follow them (learning.md sec. 51); the clip cuts that
-  # loop at the bootstrap. False = the paper's target.
+  # loop at the bootstrap. With alpha 0.5 it took roma to 99.4% on toast_bread (sec. 56);
+  # advantage learning's term reads unclipped values, so targets are not bounded (sec. 57).
+  # False = the paper's target.
   clip_bootstrap: bool = False
   # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
   # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
