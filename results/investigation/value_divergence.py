@@ -28,13 +28,14 @@ from roma_jax.env import objects as O
 sys.path.insert(0, "results/investigation")
 from run_dir import load_run, pose_key  # noqa: E402
 
-RETURN_LOW, RETURN_HIGH = -4.0, 1.0   # -0.04 / (1 - 0.99) and the success reward
-
 logdir = sys.argv[1]
 num_batches = int(sys.argv[2]) if len(sys.argv) > 2 else 40
 ckpt = sys.argv[3] if len(sys.argv) > 3 else None
 trainer, seeds, state = load_run(logdir, ckpt)
 cfg, net = trainer.config, trainer.network
+# [-0.04 / (1 - 0.99), +1] = [-4, 1]: the range the run's own clip uses (train.make_train).
+RETURN_LOW, RETURN_HIGH = objectives.return_bounds(
+    trainer.env.config.success_reward, trainer.env.config.step_penalty, cfg.gamma)
 print(f"{ckpt or logdir + '/checkpoint.msgpack'}: agent {cfg.agent}, env_steps "
       f"{np.asarray(state.env_steps).tolist()}, n_step {cfg.n_step}, {num_batches} batches of "
       f"{cfg.batch_size} per kind, advantage learning {cfg.advantage_learning} from "
@@ -42,7 +43,7 @@ print(f"{ckpt or logdir + '/checkpoint.msgpack'}: agent {cfg.agent}, env_steps "
 
 
 # The run's own bootstrap clip (TrainConfig.clip_bootstrap), if it used one.
-value_bounds = (RETURN_LOW, RETURN_HIGH) if getattr(cfg, "clip_bootstrap", False) else None
+value_bounds = (RETURN_LOW, RETURN_HIGH) if cfg.clip_bootstrap else None
 
 
 @functools.partial(jax.jit, static_argnames="kind")
@@ -114,8 +115,8 @@ for i, s in enumerate(seeds):
     print(f"  priorities: top 1% of transitions hold {top(0.01):.1f}% of the sampling mass, "
           f"top 10% {top(0.10):.1f}%; effective sample fraction (sum p)^2 / (N sum p^2) "
           f"{100 * p.sum() ** 2 / (p.size * np.sum(p ** 2)):.1f}%")
+  alpha = train.advantage_learning_at(cfg, sub.env_steps)
   for kind in kinds:
-    alpha = train.advantage_learning_at(cfg, sub.env_steps)
     m = jax.device_get(measure(sub.params, sub.target_params, sub.buffer, jax.random.key(11),
                                alpha, kind))
     real = m["weight"] > 0
