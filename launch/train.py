@@ -69,6 +69,9 @@ flags.DEFINE_integer("advantage_learning_from", None, "Beyond the paper: samples
                      "which advantage learning's alpha is 0 (default 0: from the start).")
 flags.DEFINE_bool("clip_bootstrap", None, "Beyond the paper: clip the bootstrapped value "
                   "Q_old(s', a') to the task's return range [-4, 1] (default off).")
+flags.DEFINE_bool("clip_advantage_term", None, "Beyond the paper: also clip the Q_old(s, .) "
+                  "that advantage learning's term reads to that range (needs "
+                  "--clip_bootstrap and --advantage_learning > 0; default off).")
 flags.DEFINE_bool("prioritized_replay", None, "Beyond the paper (uniform replay): "
                   "proportional prioritized replay (Schaul et al. 2016).")
 flags.DEFINE_float("priority_exponent", None, "Prioritized replay: alpha in "
@@ -97,8 +100,9 @@ _OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "coll
               "max_grad_norm", "epsilon_decay_steps", "eval_every", "eval_frames",
               "model_beta", "model_tau", "model_clip", "max_episode_steps", "cell_size",
               "oracle_episodes", "q_init", "n_step", "advantage_learning",
-              "advantage_learning_from", "clip_bootstrap", "prioritized_replay",
-              "priority_exponent", "importance_exponent_start", "importance_exponent_end",
+              "advantage_learning_from", "clip_bootstrap", "clip_advantage_term",
+              "prioritized_replay", "priority_exponent", "importance_exponent_start",
+              "importance_exponent_end",
               "object_norm", "model_kernel", "curiosity_scale")
 
 

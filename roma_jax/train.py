@@ -112,6 +112,11 @@ class TrainConfig:
   # advantage learning's term reads unclipped values, so targets are not bounded (sec. 57).
   # False = the paper's target.
   clip_bootstrap: bool = False
+  # Beyond the paper: clip the target network's Q_old(s_t, .) that advantage learning's term
+  # reads into the same range, so that term is at most alpha * 5 and the whole target is
+  # bounded (learning.md sec. 59). Needs clip_bootstrap and advantage learning.
+  # False = the term reads unclipped values (sec. 56's setting).
+  clip_advantage_term: bool = False
   # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
   # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
   # importance-sampling exponent annealed linearly from importance_exponent_start to
@@ -205,6 +210,13 @@ class TrainConfig:
                        f"advantage_learning (alpha) > 0; it is 0 (off)")
     if not isinstance(self.clip_bootstrap, bool):
       raise ValueError(f"clip_bootstrap must be True or False, got {self.clip_bootstrap!r}")
+    if not isinstance(self.clip_advantage_term, bool):
+      raise ValueError(f"clip_advantage_term must be True or False, got "
+                       f"{self.clip_advantage_term!r}")
+    if self.clip_advantage_term and not (self.clip_bootstrap and self.advantage_learning):
+      raise ValueError(f"clip_advantage_term=True needs clip_bootstrap=True and "
+                       f"advantage_learning (alpha) > 0; got clip_bootstrap="
+                       f"{self.clip_bootstrap}, advantage_learning={self.advantage_learning}")
     if not 0.0 <= self.oracle_episodes <= 1.0:
       raise ValueError(f"oracle_episodes must be in [0, 1], got {self.oracle_episodes}")
     return self
@@ -355,7 +367,8 @@ def make_loss(config: TrainConfig, network, value_bounds=None):
     alpha = config.advantage_learning if advantage_learning is None else advantage_learning
     advantage = dict(advantage_learning=alpha, q_target=(
         network.apply(target_params, batch.obs).q if config.advantage_learning else None),
-        value_bounds=value_bounds)
+        value_bounds=value_bounds,
+        advantage_bounds=value_bounds if config.clip_advantage_term else None)
     if config.n_step == 1:                                    # eq. 1
       out_target = network.apply(target_params, batch.next_obs)
       dqn_loss, dqn_aux = objectives.double_dqn_loss(

@@ -432,6 +432,25 @@ def test_value_bounds_clip_the_bootstrap_only():
                              rtol=1e-6)
 
 
+def test_advantage_bounds_clip_the_advantage_terms_values():
+  # advantage_bounds clip Q_old(s, .) before advantage learning's term reads it: the term
+  # alpha (max_b Q_old(s, b) - Q_old(s, a)) is then at most alpha (high - low); padded
+  # (-inf) actions still never win the max.
+  q = jnp.zeros((3, 3))
+  q_next = jnp.zeros((3, 3))
+  q_old = jnp.array([[50.0, -100.0, 0.0], [0.5, -2.0, -jnp.inf], [-30.0, -20.0, -jnp.inf]])
+  args = (q, q_next, q_next, jnp.array([1, 1, 0]), jnp.zeros(3),
+          jnp.array([True, True, True]), 0.9)
+  kw = dict(value_bounds=(-4.0, 1.0), q_target=q_old, advantage_learning=0.5)
+  _, unclipped = double_dqn_loss(*args, **kw)
+  np.testing.assert_allclose(unclipped["target"], [-75.0, -1.25, -5.0], rtol=1e-6)
+  _, clipped = double_dqn_loss(*args, advantage_bounds=(-4.0, 1.0), **kw)
+  # row 0: 0.5 (1 - (-4)); row 1: 0.5 (0.5 - (-2)), inside the bounds, unchanged;
+  # row 2: both values clip to -4, no gap.
+  np.testing.assert_allclose(clipped["target"], [-2.5, -1.25, 0.0], rtol=1e-6)
+  assert np.isfinite(np.asarray(clipped["target"])).all()
+
+
 def test_double_dqn_loss_takes_per_sample_discounts():
   # n-step targets pass gamma^L per sample: y = R + gamma^L (1 - terminated) Q_old(s', a*).
   q = jnp.array([[1.0, 2.0], [0.5, -1.0], [0.0, 3.0]])

@@ -178,6 +178,38 @@ def test_clip_bootstrap_reaches_the_dqn_target():
   np.testing.assert_allclose(clipped[real], expected[real], rtol=1e-5, atol=1e-5)
 
 
+def test_clip_advantage_term_bounds_the_whole_target():
+  # Every Q-value started at -10 and a bias of +40 on one head's first output: with
+  # alpha 0.5, advantage learning's term reads Q_old(s, .) gaps of 50 unclipped; clipped
+  # to [-4, 1] it is at most 0.5 * 5, so every target lies in
+  # [reward - 4 gamma - 2.5, reward + gamma].
+  low_q = TINY.replace(q_init=-10.0, n_step=1, advantage_learning=0.5, clip_bootstrap=True)
+  trainer = train.make_train(low_q)
+  state = jax.jit(trainer.init)(jax.random.key(4))
+  state, _ = jax.jit(trainer.train_step)(state)
+  bias = state.target_params["params"]["f_nav"]
+  last = sorted(bias)[-1]
+  bias = bias[last]["bias"].at[0].add(40.0)
+  target_params = jax.tree.map(lambda x: x, state.target_params)
+  target_params["params"]["f_nav"][last]["bias"] = bias
+  batch = rb.replay_sample(state.buffer, jax.random.key(1), 32)
+  real = np.asarray(batch.weight) > 0
+  q_taken = np.asarray(jnp.take_along_axis(
+      trainer.network.apply(state.params, batch.obs).q, batch.action[:, None], 1)[:, 0])
+
+  def targets(**kw):
+    tr = train.make_train(low_q.replace(**kw))
+    td = tr.loss(state.params, target_params, batch, jax.random.key(2))[1][1]
+    return (q_taken - np.asarray(td))[real]
+
+  reward = np.asarray(batch.reward)[real]
+  plain, clipped = targets(), targets(clip_advantage_term=True)
+  assert plain.min() < reward.min() - 20.0  # the unclipped term: gaps of about 50
+  gamma = low_q.gamma
+  assert (clipped >= reward - 4.0 * gamma - 2.5 - 1e-5).all()
+  assert (clipped <= reward + gamma + 1e-5).all()
+
+
 def test_advantage_learning_from_delays_alpha():
   # Alpha is 0 until advantage_learning_from samples, then the config's: a train step
   # before the start gives alpha 0's params, and one from it on the constant alpha's.
@@ -350,6 +382,12 @@ def test_bad_config_values():
     TINY.replace(advantage_learning_from=100).validate()
   with pytest.raises(ValueError, match="clip_bootstrap must be True or False"):
     TINY.replace(clip_bootstrap=1).validate()
+  with pytest.raises(ValueError, match="clip_advantage_term must be True or False"):
+    TINY.replace(clip_advantage_term="yes").validate()
+  with pytest.raises(ValueError, match="clip_advantage_term=True needs clip_bootstrap=True"):
+    TINY.replace(clip_advantage_term=True, advantage_learning=0.5).validate()
+  with pytest.raises(ValueError, match=r"and advantage_learning \(alpha\) > 0"):
+    TINY.replace(clip_advantage_term=True, clip_bootstrap=True).validate()
   with pytest.raises(ValueError, match="priority_exponent must be >= 0"):
     TINY.replace(priority_exponent=-1.0).validate()
   with pytest.raises(ValueError, match=r"importance_exponent_start must be in \[0, 1\]"):

@@ -42,8 +42,9 @@ print(f"{ckpt or logdir + '/checkpoint.msgpack'}: agent {cfg.agent}, env_steps "
       f"{cfg.advantage_learning_from:,} samples")
 
 
-# The run's own bootstrap clip (TrainConfig.clip_bootstrap), if it used one.
+# The run's own clips (TrainConfig.clip_bootstrap, clip_advantage_term), if it used them.
 value_bounds = (RETURN_LOW, RETURN_HIGH) if cfg.clip_bootstrap else None
+advantage_bounds = value_bounds if cfg.clip_advantage_term else None
 
 
 @functools.partial(jax.jit, static_argnames="kind")
@@ -65,7 +66,8 @@ def measure(params, target_params, buffer, key, alpha, kind):
     _, aux = objectives.double_dqn_loss(q, q_boot, q_boot_target, batch.action, target.reward,
                                         target.terminated, target.discount, weights=weight,
                                         q_target=q_target, advantage_learning=alpha,
-                                        value_bounds=value_bounds)
+                                        value_bounds=value_bounds,
+                                        advantage_bounds=advantage_bounds)
     boot_value = jnp.take_along_axis(q_boot_target, aux["next_action"][:, None], axis=1)[:, 0]
     return dict(env=env_idx, slot=slot_idx, boot_slot=(slot_idx + target.steps) % buffer.length,
                 weight=weight, action=batch.action, q=aux["q_taken"], y=aux["target"],

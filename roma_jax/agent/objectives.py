@@ -26,7 +26,8 @@ def return_bounds(success_reward, step_penalty, gamma):
 
 
 def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminated, gamma,
-                    weights=None, q_target=None, advantage_learning=0.0, value_bounds=None):
+                    weights=None, q_target=None, advantage_learning=0.0, value_bounds=None,
+                    advantage_bounds=None):
   """Double DQN squared TD error (eq. 1) -> (loss, aux).
 
   q, q_next_online, q_next_target [B, A] (padded actions -inf); actions int [B];
@@ -45,6 +46,10 @@ def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminate
   Q_old(s', a') into the range every discounted return of the task lies in
   (return_bounds); advantage learning's term is applied after, since its values of
   non-greedy actions may leave that range by design.
+
+  Beyond the paper: advantage_bounds = (low, high) clips the target network's values
+  Q_old(s, .) that advantage learning's term reads into the same range, so the term lies
+  in [0, alpha (high - low)] and, with value_bounds, the whole target is bounded.
   """
   batch = q.shape[0]
   weights = jnp.ones((batch,), jnp.float32) if weights is None else weights
@@ -63,6 +68,9 @@ def double_dqn_loss(q, q_next_online, q_next_target, actions, rewards, terminate
   if not traced and advantage_learning and q_target is None:
     raise ValueError("advantage_learning > 0 needs q_target, Q_old(s, .)")
   if q_target is not None and (traced or advantage_learning):
+    if advantage_bounds is not None:  # padded entries stay -inf
+      q_target = jnp.where(jnp.isfinite(q_target), jnp.clip(q_target, *advantage_bounds),
+                           q_target)
     taken_old = jnp.take_along_axis(q_target, actions.astype(jnp.int32)[:, None], axis=-1)[:, 0]
     # A real sample took a valid action, so its gap is finite (fillers are masked below);
     # padded entries (-inf) never win the max.
