@@ -86,6 +86,9 @@ flags.DEFINE_string("object_norm", None, "Beyond the paper: normalise the object
                     "encodings the attention and Q heads read (layer_norm, no learned "
                     "gain; the object model keeps raw ones) or not (none, the paper's "
                     "network).")
+flags.DEFINE_string("attention_norm", None, "Beyond the paper: normalise the attention's "
+                    "queries and keys (qk_layer_norm, no learned gain: logits bounded by "
+                    "sqrt(d_k)) or not (none, the paper's network).")
 
 flags.DEFINE_string("model_kernel", None, "eq. 14's kernel: dot (the paper's) or cosine "
                     "(unit vectors, App. C.2; wants a larger --model_tau, e.g. 0.1).")
@@ -103,7 +106,7 @@ _OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "coll
               "advantage_learning_from", "clip_bootstrap", "clip_advantage_term",
               "prioritized_replay", "priority_exponent", "importance_exponent_start",
               "importance_exponent_end",
-              "object_norm", "model_kernel", "curiosity_scale")
+              "object_norm", "attention_norm", "model_kernel", "curiosity_scale")
 
 
 def config_from_flags():

@@ -130,6 +130,9 @@ class TrainConfig:
   # object encodings read by the attention and the Q heads; the object model keeps the raw
   # ones (networks.NetworkConfig.object_norm). "none" is the paper's network.
   object_norm: str = "none"
+  # Beyond the paper: "qk_layer_norm" normalises the attention's queries and keys, bounding
+  # its logits by sqrt(d_k) (networks.NetworkConfig.attention_norm). "none" is the paper's.
+  attention_norm: str = "none"
   # Beyond the paper, its sec. 6 suggestion (curiosity from ROMA's forward model; Pathak
   # et al. 2017): an intrinsic reward curiosity_scale * max_i (1 - cos(F^i, z_+^i)) added
   # to r_t in eq. 1's target: the object model's worst forecast error (eq. 8's F against
@@ -188,6 +191,9 @@ class TrainConfig:
     if self.object_norm not in networks.OBJECT_NORMS:
       raise ValueError(f"Unknown object_norm {self.object_norm!r}; valid: "
                        f"{', '.join(networks.OBJECT_NORMS)}")
+    if self.attention_norm not in networks.ATTENTION_NORMS:
+      raise ValueError(f"Unknown attention_norm {self.attention_norm!r}; valid: "
+                       f"{', '.join(networks.ATTENTION_NORMS)}")
     if self.model_kernel not in objectives.MODEL_KERNELS:
       raise ValueError(f"Unknown model_kernel {self.model_kernel!r}; valid: "
                        f"{', '.join(objectives.MODEL_KERNELS)}")
@@ -419,7 +425,8 @@ def make_train(config: TrainConfig):
                               max_steps=config.max_episode_steps, cell_size=config.cell_size)
   wrapper = NextStepAutoReset(env)
   network = networks.make_network(config.agent, config.preset, q_bias_init=config.q_init,
-                                  object_norm=config.object_norm)
+                                  object_norm=config.object_norm,
+                                  attention_norm=config.attention_norm)
   optimizer = make_optimizer(config)
   n = config.num_envs
   fields = replay_fields(config.agent)

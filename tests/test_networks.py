@@ -318,6 +318,34 @@ def test_object_norm_makes_q_invariant_to_the_encodings_scale(agent):
   np.testing.assert_array_equal(np.asarray(normed.apply(params, junk).q), np.asarray(out.q))
 
 
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_attention_norm_bounds_the_logits_whatever_the_scale(agent):
+  # qk_layer_norm: the queries and keys are normalised, so scaling W^q and W^k (eq. 2)
+  # leaves every attention weight, and so every Q-value, unchanged; without it the same
+  # scaling sharpens the softmax and moves the Q-values. No new parameters.
+  obs = random_obs(8, [2, 9, 20])
+  plain, normed = make_network(agent), make_network(agent, attention_norm="qk_layer_norm")
+  params = random_params(plain, obs)
+  chex.assert_trees_all_equal_shapes_and_dtypes(
+      params, jax.eval_shape(normed.init, jax.random.key(0), obs))
+  scaled = jax.tree.map(lambda x: x, params)
+  for name in ("object_queries", "object_keys", "context_queries", "context_keys"):
+    scaled["params"][name]["kernel"] = 100.0 * params["params"][name]["kernel"]
+  q, q_scaled = np.asarray(normed.apply(params, obs).q), np.asarray(normed.apply(scaled, obs).q)
+  valid = np.isfinite(q)
+  np.testing.assert_allclose(q_scaled[valid], q[valid], rtol=1e-4, atol=1e-4)
+  moved = np.abs(np.asarray(plain.apply(scaled, obs).q)[valid]
+                 - np.asarray(plain.apply(params, obs).q)[valid])
+  assert moved.max() > 100 * np.abs(q_scaled[valid] - q[valid]).max() + 1e-3
+  # The logits themselves: |q.k| / sqrt(d_k) <= sqrt(d_k) for unit-variance q and k.
+  z = jax.random.normal(jax.random.key(1), (2, 5, 64)) * 1e4
+  logits = jnp.einsum("bqk,bnk->bqn", networks.layer_normalize(z),
+                      networks.layer_normalize(z)) / 8.0
+  assert float(jnp.max(jnp.abs(logits))) <= 8.0 + 1e-4
+  with pytest.raises(ValueError, match="qk_layer_norm"):
+    make_network(agent, attention_norm="l2")
+
+
 def test_object_norm_rejects_unknown_values():
   with pytest.raises(ValueError, match="layer_norm"):
     make_network("roma", object_norm="batch_norm")

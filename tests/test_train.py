@@ -396,6 +396,8 @@ def test_bad_config_values():
     TINY.replace(importance_exponent_end=-0.1).validate()
   with pytest.raises(ValueError, match="Unknown object_norm 'l2'; valid: none, layer_norm"):
     TINY.replace(object_norm="l2").validate()
+  with pytest.raises(ValueError, match="Unknown attention_norm 'l2'; valid: none, qk_layer_norm"):
+    TINY.replace(attention_norm="l2").validate()
   with pytest.raises(ValueError, match="Unknown model_kernel 'l1'; valid: dot, cosine"):
     TINY.replace(model_kernel="l1").validate()
   with pytest.raises(ValueError, match="curiosity_scale must be >= 0"):
@@ -528,6 +530,7 @@ def test_resumed_metrics_log_keeps_rows_written_before_a_column_existed(tmp_path
     (["--preset=huge"], "paper"),
     (["--num_seeds=0"], "num_seeds"),
     (["--object_norm=l2"], "layer_norm"),
+    (["--attention_norm=l2"], "qk_layer_norm"),
     (["--model_kernel=l1"], "cosine"),
     (["--learning_rate_end=0"], "learning_rate_end must be a positive number"),
     (["--agent=gt", "--curiosity_scale=0.1"], "needs the object model"),

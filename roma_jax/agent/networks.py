@@ -24,6 +24,7 @@ from roma_jax.env.types import Observation, checked_replace
 
 AGENTS = ("roma", "rodqn", "gt")
 OBJECT_NORMS = ("none", "layer_norm")
+ATTENTION_NORMS = ("none", "qk_layer_norm")
 LAYER_NORM_EPS = 1e-6
 LOC_POSITION_SCALE = 5.0   # metres: x, y, z are divided by this
 LOC_ANGLE_SCALE = 180.0    # degrees: pitch, yaw, roll are divided by this
@@ -64,11 +65,20 @@ class NetworkConfig:
   # sqrt(obj_dim) nearly every score would pass the clip. Unbounded encodings grew on
   # every collapsing seed measured (results/investigation/learning.md, sec. 15).
   object_norm: str = "none"
+  # Beyond the paper: "qk_layer_norm" normalises eq. 2's queries and keys (parameter-free
+  # LayerNorm, as QK-LayerNorm in Dehghani et al. 2023, ViT-22B, but without a gain), so
+  # every attention logit q.k / sqrt(d_k) lies in [-sqrt(d_k), sqrt(d_k)] whatever the
+  # encodings' scale. gt's logits grew to 1e12 with its object encodings and its updates
+  # diverged (results/investigation/learning.md, sec. 59). Values are not normalised.
+  attention_norm: str = "none"
 
   def __post_init__(self):
     if self.object_norm not in OBJECT_NORMS:
       raise ValueError(f"Unknown object_norm {self.object_norm!r}; valid: "
                        f"{', '.join(OBJECT_NORMS)}")
+    if self.attention_norm not in ATTENTION_NORMS:
+      raise ValueError(f"Unknown attention_norm {self.attention_norm!r}; valid: "
+                       f"{', '.join(ATTENTION_NORMS)}")
     # Lists (e.g. from a CLI or JSON) become tuples so the config stays hashable.
     for name in ("patch_channels", "ego_channels"):
       object.__setattr__(self, name, tuple(getattr(self, name)))
@@ -291,10 +301,11 @@ class RelationalObjectDQN(nn.Module):
     if self.config.object_norm == "layer_norm":
       z_read = jnp.where(mask[..., None], layer_normalize(z_obj), 0.0)
     # eq. 2: R(z^{o,i}, Z^o) for every slot, and R(z^k, Z^o) for the navigation head.
-    relation = masked_attention(self.object_queries(z_read), self.object_keys(z_read),
+    qk = layer_normalize if self.config.attention_norm == "qk_layer_norm" else (lambda x: x)
+    relation = masked_attention(qk(self.object_queries(z_read)), qk(self.object_keys(z_read)),
                                 z_read, mask)
-    context_relation = masked_attention(self.context_queries(z_ctx)[:, None, :],
-                                        self.context_keys(z_read), z_read, mask)[:, 0]
+    context_relation = masked_attention(qk(self.context_queries(z_ctx))[:, None, :],
+                                        qk(self.context_keys(z_read)), z_read, mask)[:, 0]
     # eq. 3: Q_int per slot from [z^{o,i}, R(z^{o,i}, Z^o), z^k]; Q_nav from [z^k, R(z^k, Z^o)].
     ctx_per_slot = jnp.broadcast_to(z_ctx[:, None, :], z_ctx.shape[:1] + (num_slots,)
                                     + z_ctx.shape[1:])
