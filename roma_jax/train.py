@@ -114,8 +114,9 @@ class TrainConfig:
   clip_bootstrap: bool = False
   # Beyond the paper: clip the target network's Q_old(s_t, .) that advantage learning's term
   # reads into the same range, so that term is at most alpha * 5 and the whole target is
-  # bounded (learning.md sec. 59). Needs clip_bootstrap and advantage learning.
-  # False = the term reads unclipped values (sec. 56's setting).
+  # bounded (learning.md sec. 57 found the term unbounded; no run has used it yet,
+  # sec. 59). Needs clip_bootstrap and advantage learning. False = the term reads
+  # unclipped values (sec. 56's setting).
   clip_advantage_term: bool = False
   # Beyond the paper, which samples its replay uniformly: proportional prioritized replay
   # (Schaul et al. 2016), P(i) ~ (|delta_i| + 1e-6)^priority_exponent, with the
