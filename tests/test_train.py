@@ -210,6 +210,15 @@ def test_clip_advantage_term_bounds_the_whole_target():
   assert (clipped <= reward + gamma + 1e-5).all()
 
 
+def test_network_options_reach_the_network():
+  # TrainConfig's network options build the network they name (make_train passes them on).
+  trainer = train.make_train(TINY.replace(attention_norm="qk_layer_norm",
+                                          object_norm="layer_norm"))
+  assert trainer.network.config.attention_norm == "qk_layer_norm"
+  assert trainer.network.config.object_norm == "layer_norm"
+  assert train.make_train(TINY).network.config.attention_norm == "none"
+
+
 def test_advantage_learning_from_delays_alpha():
   # Alpha is 0 until advantage_learning_from samples, then the config's: a train step
   # before the start gives alpha 0's params, and one from it on the constant alpha's.
