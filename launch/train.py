@@ -105,8 +105,8 @@ _OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "coll
               "oracle_episodes", "q_init", "n_step", "advantage_learning",
               "advantage_learning_from", "clip_bootstrap", "clip_advantage_term",
               "prioritized_replay", "priority_exponent", "importance_exponent_start",
-              "importance_exponent_end",
-              "object_norm", "attention_norm", "model_kernel", "curiosity_scale")
+              "importance_exponent_end", "object_norm", "attention_norm", "model_kernel",
+              "curiosity_scale")
 
 
 def config_from_flags():

@@ -68,8 +68,9 @@ class NetworkConfig:
   # Beyond the paper: "qk_layer_norm" normalises eq. 2's queries and keys (parameter-free
   # LayerNorm, as QK-LayerNorm in Dehghani et al. 2023, ViT-22B, but without a gain), so
   # every attention logit q.k / sqrt(d_k) lies in [-sqrt(d_k), sqrt(d_k)] whatever the
-  # encodings' scale. gt's logits grew to 1e12 with its object encodings and its updates
-  # diverged (results/investigation/learning.md, sec. 59). Values are not normalised.
+  # encodings' scale. gt's logits grew to 1e9-1e13 with its object encodings and its
+  # updates diverged; with the norm it learns toast_bread (results/investigation/learning.md,
+  # sec. 59). Values are not normalised.
   attention_norm: str = "none"
 
   def __post_init__(self):
