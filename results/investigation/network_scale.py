@@ -54,8 +54,11 @@ def measure(params, target_params, buffer, key):
     k_sample, k_loss = jax.random.split(key)
     batch = rb.replay_sample(buffer, k_sample, cfg.batch_size, n_step=cfg.n_step,
                              gamma=cfg.gamma)
-    dqn = lambda p: trainer.loss(p, target_params, batch, k_loss)[1][0]["dqn_loss"]
-    grads = jax.grad(dqn)(params)["params"]
+    def dqn(p):  # the run's own DQN loss, and its TD errors (the target = Q - td)
+      metrics, td = trainer.loss(p, target_params, batch, k_loss)[1]
+      return metrics["dqn_loss"], td
+    grads, td = jax.grad(dqn, has_aux=True)(params)
+    grads = grads["params"]
     out = net.apply(params, batch.obs)
     act = net.apply(params, batch.obs, method=activations)
     real = batch.weight > 0
@@ -64,7 +67,6 @@ def measure(params, target_params, buffer, key):
         jnp.maximum(jnp.sum(valid), 1))
     row_mean = lambda x: jnp.sum(jnp.where(real, x, 0.0)) / jnp.maximum(jnp.sum(real), 1)
     q_taken = jnp.take_along_axis(out.q, batch.action[:, None], axis=1)[:, 0]
-    td = trainer.loss(params, target_params, batch, k_loss)[1][1]
     target = q_taken - td
     return dict(
         grad={m: optax.global_norm(g) for m, g in grads.items()},
