@@ -289,14 +289,20 @@ def _scale_object_encoder_output(params, agent, factor):
   return params
 
 
-@pytest.mark.parametrize("agent", ["roma", "gt"])
-def test_object_norm_makes_q_invariant_to_the_encodings_scale(agent):
-  obs = random_obs(7, [2, 9, 20])
-  plain, normed = make_network(agent), make_network(agent, object_norm="layer_norm")
+def _plain_and_normed(agent, obs_seed, **norm):
+  """(obs, the paper's network, the network with `norm`, params): the same parameter tree
+  serves both (no new parameters, so checkpoints stay compatible)."""
+  obs = random_obs(obs_seed, [2, 9, 20])
+  plain, normed = make_network(agent), make_network(agent, **norm)
   params = random_params(plain, obs)
-  # No new parameters: the same tree serves both networks (checkpoints stay compatible).
   chex.assert_trees_all_equal_shapes_and_dtypes(
       params, jax.eval_shape(normed.init, jax.random.key(0), obs))
+  return obs, plain, normed, params
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_object_norm_makes_q_invariant_to_the_encodings_scale(agent):
+  obs, plain, normed, params = _plain_and_normed(agent, 7, object_norm="layer_norm")
   scaled = _scale_object_encoder_output(params, agent, 10.0)
   out_plain, out_plain_scaled = plain.apply(params, obs), plain.apply(scaled, obs)
   out, out_scaled = normed.apply(params, obs), normed.apply(scaled, obs)
@@ -323,11 +329,7 @@ def test_attention_norm_bounds_the_logits_whatever_the_scale(agent):
   # qk_layer_norm: the queries and keys are normalised, so scaling W^q and W^k (eq. 2)
   # leaves every attention weight, and so every Q-value, unchanged; without it the same
   # scaling sharpens the softmax and moves the Q-values. No new parameters.
-  obs = random_obs(8, [2, 9, 20])
-  plain, normed = make_network(agent), make_network(agent, attention_norm="qk_layer_norm")
-  params = random_params(plain, obs)
-  chex.assert_trees_all_equal_shapes_and_dtypes(
-      params, jax.eval_shape(normed.init, jax.random.key(0), obs))
+  obs, plain, normed, params = _plain_and_normed(agent, 8, attention_norm="qk_layer_norm")
   scaled = jax.tree.map(lambda x: x, params)
   for name in ("object_queries", "object_keys", "context_queries", "context_keys"):
     scaled["params"][name]["kernel"] = 100.0 * params["params"][name]["kernel"]
