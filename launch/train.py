@@ -88,7 +88,10 @@ flags.DEFINE_string("object_norm", None, "Beyond the paper: normalise the object
                     "network).")
 flags.DEFINE_string("attention_norm", None, "Beyond the paper: normalise the attention's "
                     "queries and keys (qk_layer_norm, no learned gain: logits bounded by "
-                    "sqrt(d_k)) or not (none, the paper's network).")
+                    "sqrt(d_k)), soft-cap its logits (logit_soft_cap: cap * tanh(logit / "
+                    "cap)) or neither (none, the paper's network).")
+flags.DEFINE_float("attention_logit_cap", None, "The cap of --attention_norm=logit_soft_cap "
+                   "(default 15).")
 
 flags.DEFINE_string("model_kernel", None, "eq. 14's kernel: dot (the paper's) or cosine "
                     "(unit vectors, App. C.2; wants a larger --model_tau, e.g. 0.1).")
@@ -105,7 +108,8 @@ _OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "coll
               "oracle_episodes", "q_init", "n_step", "advantage_learning",
               "advantage_learning_from", "clip_bootstrap", "clip_advantage_term",
               "prioritized_replay", "priority_exponent", "importance_exponent_start",
-              "importance_exponent_end", "object_norm", "attention_norm", "model_kernel",
+              "importance_exponent_end", "object_norm", "attention_norm", "attention_logit_cap",
+              "model_kernel",
               "curiosity_scale")
 
 

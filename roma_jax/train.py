@@ -132,8 +132,11 @@ class TrainConfig:
   # ones (networks.NetworkConfig.object_norm). "none" is the paper's network.
   object_norm: str = "none"
   # Beyond the paper: "qk_layer_norm" normalises the attention's queries and keys, bounding
-  # its logits by sqrt(d_k) (networks.NetworkConfig.attention_norm). "none" is the paper's.
+  # its logits by sqrt(d_k); "logit_soft_cap" soft-caps each logit to
+  # attention_logit_cap * tanh(logit / attention_logit_cap) (networks.NetworkConfig).
+  # "none" is the paper's.
   attention_norm: str = "none"
+  attention_logit_cap: float = 15.0
   # Beyond the paper, its sec. 6 suggestion (curiosity from ROMA's forward model; Pathak
   # et al. 2017): an intrinsic reward curiosity_scale * max_i (1 - cos(F^i, z_+^i)) added
   # to r_t in eq. 1's target: the object model's worst forecast error (eq. 8's F against
@@ -195,6 +198,9 @@ class TrainConfig:
     if self.attention_norm not in networks.ATTENTION_NORMS:
       raise ValueError(f"Unknown attention_norm {self.attention_norm!r}; valid: "
                        f"{', '.join(networks.ATTENTION_NORMS)}")
+    if not (math.isfinite(self.attention_logit_cap) and self.attention_logit_cap > 0):
+      raise ValueError(f"attention_logit_cap must be a positive number, got "
+                       f"{self.attention_logit_cap}")
     if self.model_kernel not in objectives.MODEL_KERNELS:
       raise ValueError(f"Unknown model_kernel {self.model_kernel!r}; valid: "
                        f"{', '.join(objectives.MODEL_KERNELS)}")
@@ -427,7 +433,8 @@ def make_train(config: TrainConfig):
   wrapper = NextStepAutoReset(env)
   network = networks.make_network(config.agent, config.preset, q_bias_init=config.q_init,
                                   object_norm=config.object_norm,
-                                  attention_norm=config.attention_norm)
+                                  attention_norm=config.attention_norm,
+                                  attention_logit_cap=config.attention_logit_cap)
   optimizer = make_optimizer(config)
   n = config.num_envs
   fields = replay_fields(config.agent)

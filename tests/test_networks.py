@@ -348,6 +348,52 @@ def test_attention_norm_bounds_the_logits_whatever_the_scale(agent):
     make_network(agent, attention_norm="l2")
 
 
+def test_masked_attention_soft_cap_matches_the_formula():
+  # logit_cap: softmax over valid slots of cap * tanh(logit / cap), by hand; small logits are
+  # nearly unchanged; huge ones saturate, so their gradient vanishes instead of growing.
+  k1, k2, k3 = jax.random.split(jax.random.key(3), 3)
+  queries, keys = jax.random.normal(k1, (2, 3, 8)), jax.random.normal(k2, (2, 5, 8))
+  values = jax.random.normal(k3, (2, 5, 4))
+  mask = jnp.array([[True, True, False, True, False], [True] * 5])
+  for scale in (0.1, 1e3):
+    logits = scale * jnp.einsum("bqk,bnk->bqn", queries, keys) / jnp.sqrt(8.0)
+    capped = jnp.where(mask[:, None, :], 2.0 * jnp.tanh(logits / 2.0), -jnp.inf)
+    expected = jnp.einsum("bqn,bnd->bqd", jax.nn.softmax(capped, axis=-1), values)
+    out = masked_attention(scale * queries, keys, values, mask, logit_cap=2.0)
+    np.testing.assert_allclose(np.asarray(out), np.asarray(expected), rtol=1e-5, atol=1e-5)
+  small = masked_attention(0.1 * queries, keys, values, mask, logit_cap=15.0)
+  plain = masked_attention(0.1 * queries, keys, values, mask)
+  np.testing.assert_allclose(np.asarray(small), np.asarray(plain), atol=1e-4)
+  grad = lambda cap: jax.grad(lambda q: jnp.sum(masked_attention(
+      1e3 * q, keys, values, mask, logit_cap=cap) ** 2))(queries)
+  capped_grad = np.abs(np.asarray(grad(2.0))).max()
+  assert np.isfinite(capped_grad) and capped_grad < 1e-3 * np.abs(np.asarray(grad(None))).max()
+
+
+@pytest.mark.parametrize("agent", ["roma", "gt"])
+def test_attention_soft_cap_reaches_both_attentions(agent):
+  # A cap near 0 squashes every logit to about 0: uniform attention over the valid slots in
+  # both attentions, i.e. the paper's network with W^q zeroed (its logits exactly 0).
+  # Same parameter tree (no new parameters).
+  obs, plain, capped, params = _plain_and_normed(agent, 9, attention_norm="logit_soft_cap",
+                                                 attention_logit_cap=1e-6)
+  uniform = jax.tree.map(lambda x: x, params)
+  for name in ("object_queries", "context_queries"):
+    uniform["params"][name]["kernel"] = jnp.zeros_like(params["params"][name]["kernel"])
+  q, q_uniform = np.asarray(capped.apply(params, obs).q), np.asarray(plain.apply(uniform, obs).q)
+  valid = np.isfinite(q)
+  np.testing.assert_allclose(q[valid], q_uniform[valid], rtol=1e-5, atol=1e-5)
+  # ...and the cap changes what the paper's network computes (the test can fail).
+  assert np.abs(np.asarray(plain.apply(params, obs).q)[valid] - q[valid]).max() > 1e-3
+  # The default cap (15) leaves these small-logit inputs nearly as they are.
+  default = make_network(agent, attention_norm="logit_soft_cap")
+  np.testing.assert_allclose(np.asarray(default.apply(params, obs).q)[valid],
+                             np.asarray(plain.apply(params, obs).q)[valid], atol=1e-2)
+  for bad in (0.0, -1.0, float("nan")):
+    with pytest.raises(ValueError, match="attention_logit_cap must be a positive number"):
+      make_network(agent, attention_norm="logit_soft_cap", attention_logit_cap=bad)
+
+
 def test_object_norm_rejects_unknown_values():
   with pytest.raises(ValueError, match="layer_norm"):
     make_network("roma", object_norm="batch_norm")

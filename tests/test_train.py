@@ -217,6 +217,9 @@ def test_network_options_reach_the_network():
   assert trainer.network.config.attention_norm == "qk_layer_norm"
   assert trainer.network.config.object_norm == "layer_norm"
   assert train.make_train(TINY).network.config.attention_norm == "none"
+  capped = train.make_train(TINY.replace(attention_norm="logit_soft_cap", attention_logit_cap=4.0))
+  assert capped.network.config.attention_norm == "logit_soft_cap"
+  assert capped.network.config.attention_logit_cap == 4.0
 
 
 def test_advantage_learning_from_delays_alpha():
@@ -405,8 +408,11 @@ def test_bad_config_values():
     TINY.replace(importance_exponent_end=-0.1).validate()
   with pytest.raises(ValueError, match="Unknown object_norm 'l2'; valid: none, layer_norm"):
     TINY.replace(object_norm="l2").validate()
-  with pytest.raises(ValueError, match="Unknown attention_norm 'l2'; valid: none, qk_layer_norm"):
+  with pytest.raises(ValueError, match="Unknown attention_norm 'l2'; valid: none, qk_layer_norm, "
+                     "logit_soft_cap"):
     TINY.replace(attention_norm="l2").validate()
+  with pytest.raises(ValueError, match="attention_logit_cap must be a positive number, got 0"):
+    TINY.replace(attention_logit_cap=0.0).validate()
   with pytest.raises(ValueError, match="Unknown model_kernel 'l1'; valid: dot, cosine"):
     TINY.replace(model_kernel="l1").validate()
   with pytest.raises(ValueError, match="curiosity_scale must be >= 0"):
@@ -539,7 +545,8 @@ def test_resumed_metrics_log_keeps_rows_written_before_a_column_existed(tmp_path
     (["--preset=huge"], "paper"),
     (["--num_seeds=0"], "num_seeds"),
     (["--object_norm=l2"], "layer_norm"),
-    (["--attention_norm=l2"], "qk_layer_norm"),
+    (["--attention_norm=l2"], "logit_soft_cap"),
+    (["--attention_logit_cap=-1"], "attention_logit_cap must be a positive number"),
     (["--model_kernel=l1"], "cosine"),
     (["--learning_rate_end=0"], "learning_rate_end must be a positive number"),
     (["--agent=gt", "--curiosity_scale=0.1"], "needs the object model"),

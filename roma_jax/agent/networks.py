@@ -11,6 +11,7 @@ is inferred by Flax from the real inputs; only output widths are configured.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Optional, Sequence, Tuple
 
 import chex
@@ -24,7 +25,7 @@ from roma_jax.env.types import Observation, checked_replace
 
 AGENTS = ("roma", "rodqn", "gt")
 OBJECT_NORMS = ("none", "layer_norm")
-ATTENTION_NORMS = ("none", "qk_layer_norm")
+ATTENTION_NORMS = ("none", "qk_layer_norm", "logit_soft_cap")
 LAYER_NORM_EPS = 1e-6
 LOC_POSITION_SCALE = 5.0   # metres: x, y, z are divided by this
 LOC_ANGLE_SCALE = 180.0    # degrees: pitch, yaw, roll are divided by this
@@ -70,8 +71,12 @@ class NetworkConfig:
   # every attention logit q.k / sqrt(d_k) lies in [-sqrt(d_k), sqrt(d_k)] whatever the
   # encodings' scale. gt's logits grew to 1e9-1e13 with its object encodings and its
   # updates diverged; with the norm it learns toast_bread (results/investigation/learning.md,
-  # sec. 59). Values are not normalised.
+  # sec. 59). Values are not normalised. "logit_soft_cap" keeps eq. 2 but passes each logit
+  # through cap * tanh(logit / cap) (attention-logit soft-capping, as in Gemma 2, Gemma Team
+  # 2024): logits well below the cap are nearly unchanged (roma's stable seeds reach 3.5-8.6),
+  # a runaway one saturates at +-cap and its gradient vanishes. No new parameters.
   attention_norm: str = "none"
+  attention_logit_cap: float = 15.0  # the cap of "logit_soft_cap" (unused otherwise)
 
   def __post_init__(self):
     if self.object_norm not in OBJECT_NORMS:
@@ -80,6 +85,9 @@ class NetworkConfig:
     if self.attention_norm not in ATTENTION_NORMS:
       raise ValueError(f"Unknown attention_norm {self.attention_norm!r}; valid: "
                        f"{', '.join(ATTENTION_NORMS)}")
+    if not (math.isfinite(self.attention_logit_cap) and self.attention_logit_cap > 0):
+      raise ValueError(f"attention_logit_cap must be a positive number, got "
+                       f"{self.attention_logit_cap}")
     # Lists (e.g. from a CLI or JSON) become tuples so the config stays hashable.
     for name in ("patch_channels", "ego_channels"):
       object.__setattr__(self, name, tuple(getattr(self, name)))
@@ -152,14 +160,17 @@ def layer_normalize(x):
   return centred * jax.lax.rsqrt(variance + LAYER_NORM_EPS)
 
 
-def masked_attention(queries, keys, values, mask):
+def masked_attention(queries, keys, values, mask, logit_cap: Optional[float] = None):
   """Single-head dot-product attention over valid slots (eq. 2).
 
   queries [B, Q, d_k], keys [B, N, d_k], values [B, N, d], mask [B, N] -> [B, Q, d].
   Padded slots get weight exactly 0; with no valid slot every weight is 0, so the
-  relation is 0 (an all-masked softmax would be 0/0).
+  relation is 0 (an all-masked softmax would be 0/0). With `logit_cap` every logit is
+  soft-capped to cap * tanh(logit / cap), inside (-cap, cap).
   """
   logits = jnp.einsum("bqk,bnk->bqn", queries, keys) / jnp.sqrt(queries.shape[-1])
+  if logit_cap is not None:
+    logits = logit_cap * jnp.tanh(logits / logit_cap)
   valid = mask[:, None, :]
   max_logit = jnp.max(jnp.where(valid, logits, -jnp.inf), axis=-1, keepdims=True)
   max_logit = jax.lax.stop_gradient(jnp.where(jnp.isfinite(max_logit), max_logit, 0.0))
@@ -303,10 +314,12 @@ class RelationalObjectDQN(nn.Module):
       z_read = jnp.where(mask[..., None], layer_normalize(z_obj), 0.0)
     # eq. 2: R(z^{o,i}, Z^o) for every slot, and R(z^k, Z^o) for the navigation head.
     qk = layer_normalize if self.config.attention_norm == "qk_layer_norm" else (lambda x: x)
+    cap = (self.config.attention_logit_cap if self.config.attention_norm == "logit_soft_cap"
+           else None)
     relation = masked_attention(qk(self.object_queries(z_read)), qk(self.object_keys(z_read)),
-                                z_read, mask)
+                                z_read, mask, cap)
     context_relation = masked_attention(qk(self.context_queries(z_ctx))[:, None, :],
-                                        qk(self.context_keys(z_read)), z_read, mask)[:, 0]
+                                        qk(self.context_keys(z_read)), z_read, mask, cap)[:, 0]
     # eq. 3: Q_int per slot from [z^{o,i}, R(z^{o,i}, Z^o), z^k]; Q_nav from [z^k, R(z^k, Z^o)].
     ctx_per_slot = jnp.broadcast_to(z_ctx[:, None, :], z_ctx.shape[:1] + (num_slots,)
                                     + z_ctx.shape[1:])
