@@ -7,7 +7,8 @@ usage: python results/investigation/network_scale.py <run dir> [batches] [checkp
 Per seed: ||theta_m|| and ||g_dqn,m|| for every top-level module m (the gradient of the
 run's own DQN loss, before the global-norm clip); the mean norm of z_obj (valid slots),
 of the ego and location encodings, and of the relations R(z^{o,i}, Z^o); the largest
-attention logit |q.k| / sqrt(d_k) over valid slots; mean and max |Q(s, a)| of the replayed
+attention logit over valid slots as eq. 2's softmax sees it (after NetworkConfig's
+attention_norm; with a norm, the raw |q.k| / sqrt(d_k) beside it); mean and max |Q(s, a)| of the replayed
 actions, and the mean |target|.
 """
 import functools
@@ -35,17 +36,30 @@ print(f"{ckpt or logdir + '/checkpoint.msgpack'}: agent {cfg.agent}, env_steps "
 
 
 def activations(module, obs):
-  """The encodings and relations the Q heads read, and the object attention's logits."""
+  """The encodings the Q heads read, and the object attention's logits as its softmax sees
+  them (NetworkConfig.object_norm and attention_norm applied, as the network does), with the
+  raw q.k / sqrt(d_k) beside them."""
+  config = module.config
   mask = obs.patch_mask.astype(bool)
   z_obj = module.encode_objects(obs)
+  z_read = z_obj
+  if config.object_norm == "layer_norm":
+    z_read = jnp.where(mask[..., None], networks.layer_normalize(z_obj), 0.0)
   ego = module.ego_encoder(obs.ego)
   z_ctx = module.encode_context(obs)
-  queries, keys = module.object_queries(z_obj), module.object_keys(z_obj)
-  logits = jnp.einsum("bqk,bnk->bqn", queries, keys) / jnp.sqrt(queries.shape[-1])
+  queries, keys = module.object_queries(z_read), module.object_keys(z_read)
+  scale = jnp.sqrt(queries.shape[-1])
+  raw = jnp.einsum("bqk,bnk->bqn", queries, keys) / scale
+  logits = raw
+  if config.attention_norm == "qk_layer_norm":
+    logits = jnp.einsum("bqk,bnk->bqn", networks.layer_normalize(queries),
+                        networks.layer_normalize(keys)) / scale
+  elif config.attention_norm == "logit_soft_cap":
+    logits = config.attention_logit_cap * jnp.tanh(raw / config.attention_logit_cap)
   pair = mask[:, :, None] & mask[:, None, :]
-  relation = networks.masked_attention(queries, keys, z_obj, mask)
+  largest = lambda x: jnp.max(jnp.where(pair, jnp.abs(x), 0.0))
   return dict(mask=mask, z_obj=z_obj, ego=ego, loc=z_ctx[:, ego.shape[-1]:],
-              relation=relation, max_logit=jnp.max(jnp.where(pair, jnp.abs(logits), 0.0)))
+              max_logit=largest(logits), max_raw_logit=largest(raw))
 
 
 @jax.jit
@@ -70,13 +84,14 @@ def measure(params, target_params, buffer, key):
     target = q_taken - td
     return dict(
         grad={m: optax.global_norm(g) for m, g in grads.items()},
-        z_obj=slot_mean(act["z_obj"]), relation=slot_mean(act["relation"]),
+        z_obj=slot_mean(act["z_obj"]), relation=slot_mean(out.relation),
         ego=row_mean(jnp.linalg.norm(act["ego"], axis=-1)),
         loc=row_mean(jnp.linalg.norm(act["loc"], axis=-1)), max_logit=act["max_logit"],
+        max_raw_logit=act["max_raw_logit"],
         q_abs=row_mean(jnp.abs(q_taken)), q_max=jnp.max(jnp.where(real, jnp.abs(q_taken), 0.0)),
         target_abs=row_mean(jnp.abs(target)))
   out = jax.lax.map(one, jax.random.split(key, num_batches))
-  maxima = ("max_logit", "q_max")
+  maxima = ("max_logit", "max_raw_logit", "q_max")
   return {k: (jax.tree.map(jnp.max, v) if k in maxima else jax.tree.map(jnp.mean, v))
           for k, v in out.items()}
 
@@ -89,6 +104,8 @@ for i, s in enumerate(seeds):
   for name, p in sub.params["params"].items():
     print(f"  {name:24s} {float(optax.global_norm(p)):12.4g} {float(m['grad'][name]):12.4g}")
   print(f"  mean ||z_obj|| {m['z_obj']:.4g}, ||R(z_obj)|| {m['relation']:.4g}, ||ego|| "
-        f"{m['ego']:.4g}, ||loc|| {m['loc']:.4g}; largest attention logit {m['max_logit']:.4g}")
+        f"{m['ego']:.4g}, ||loc|| {m['loc']:.4g}; largest attention logit {m['max_logit']:.4g}"
+        + ("" if net.config.attention_norm == "none" else
+           f" ({net.config.attention_norm}; before it: {m['max_raw_logit']:.4g})"))
   print(f"  |Q(s, a)| mean {m['q_abs']:.4g}, max {m['q_max']:.4g}; mean |target| "
         f"{m['target_abs']:.4g}")
