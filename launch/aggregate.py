@@ -126,7 +126,7 @@ def _agent_stats(agent, steps, success, ref, reference, threshold) -> AgentStats
       ci=C.iqm_bootstrap_ci(success, _RESAMPLES, _CONFIDENCE, _BOOT_SEED),
       auc=float(C.auc(steps, mean)), pct_ref=pct, pct_note=note, common=common,
       steps_to=C.steps_to_threshold(steps, mean, threshold),
-      seeds_reaching=int(np.sum(np.any(success >= threshold, axis=1))))
+      seeds_reaching=int(np.sum(np.any(C.reaches(success, threshold), axis=1))))
 
 
 # ------------------------------------------------------------------ markdown

@@ -95,6 +95,11 @@ def test_steps_to_threshold():
   assert C.steps_to_threshold(steps, [0.0, 0.9, 1.0, 1.0]) == 25_000    # reaching counts
   assert C.steps_to_threshold(steps, [0.0, 0.5, 0.89, 0.899]) is None
   assert C.steps_to_threshold(steps, [0.0, 0.5, 0.6, 0.7], threshold=0.5) == 25_000
+  # 9 of 10 episodes, as the float32 CSV stores it (0.89999998), reaches 90%; 0.8999 does not.
+  stored = float(np.float32(9) / np.float32(10))
+  assert stored < 0.9 and C.steps_to_threshold(steps, [0.0, stored, 0.0, 0.0]) == 25_000
+  assert C.steps_to_threshold(steps, [0.0, 0.8999, 0.0, 0.0]) is None
+  np.testing.assert_array_equal(C.reaches([stored, 0.8999, 1.0]), [True, False, True])
 
 
 def test_common_points_and_restrict():

@@ -113,9 +113,19 @@ def percent_of_reference_auc(agent_auc, reference_auc):
   return float(out) if out.ndim == 0 else out
 
 
+# Success rates are written as float32 (9 of 10 episodes reads back as 0.89999998), so
+# "reaches the threshold" allows this much below it.
+THRESHOLD_TOLERANCE = 1e-6
+
+
+def reaches(success, threshold: float = 0.9):
+  """success >= threshold, up to the float32 rounding of the stored rates."""
+  return np.asarray(success, np.float64) >= threshold - THRESHOLD_TOLERANCE
+
+
 def steps_to_threshold(env_steps, success_mean, threshold: float = 0.9):
   """The first evaluation point where the (mean) curve reaches `threshold`; None if never."""
-  hit = np.flatnonzero(np.asarray(success_mean) >= threshold)
+  hit = np.flatnonzero(reaches(success_mean, threshold))
   return int(np.asarray(env_steps)[hit[0]]) if hit.size else None
 
 
