@@ -48,14 +48,9 @@ def activations(module, obs):
   ego = module.ego_encoder(obs.ego)
   z_ctx = module.encode_context(obs)
   queries, keys = module.object_queries(z_read), module.object_keys(z_read)
-  scale = jnp.sqrt(queries.shape[-1])
-  raw = jnp.einsum("bqk,bnk->bqn", queries, keys) / scale
-  logits = raw
-  if config.attention_norm == "qk_layer_norm":
-    logits = jnp.einsum("bqk,bnk->bqn", networks.layer_normalize(queries),
-                        networks.layer_normalize(keys)) / scale
-  elif config.attention_norm == "logit_soft_cap":
-    logits = config.attention_logit_cap * jnp.tanh(raw / config.attention_logit_cap)
+  raw = networks.attention_logits(queries, keys)
+  logits = networks.attention_logits(config.normalize_qk(queries), config.normalize_qk(keys),
+                                     config.logit_cap)
   pair = mask[:, :, None] & mask[:, None, :]
   largest = lambda x: jnp.max(jnp.where(pair, jnp.abs(x), 0.0))
   return dict(mask=mask, z_obj=z_obj, ego=ego, loc=z_ctx[:, ego.shape[-1]:],

@@ -95,6 +95,15 @@ class NetworkConfig:
       if getattr(self, name) is not None:
         object.__setattr__(self, name, tuple(tuple(c) for c in getattr(self, name)))
 
+  def normalize_qk(self, x):
+    """eq. 2's queries or keys as the attention reads them (attention_norm)."""
+    return layer_normalize(x) if self.attention_norm == "qk_layer_norm" else x
+
+  @property
+  def logit_cap(self) -> Optional[float]:
+    """The soft cap on eq. 2's logits, None unless attention_norm is "logit_soft_cap"."""
+    return self.attention_logit_cap if self.attention_norm == "logit_soft_cap" else None
+
   @property
   def patch_conv_specs(self) -> ConvSpec:
     if self.patch_convs is not None:
@@ -160,6 +169,14 @@ def layer_normalize(x):
   return centred * jax.lax.rsqrt(variance + LAYER_NORM_EPS)
 
 
+def attention_logits(queries, keys, logit_cap: Optional[float] = None):
+  """eq. 2's logits q.k / sqrt(d_k) [B, Q, N]; with `logit_cap`, cap * tanh(logit / cap)."""
+  logits = jnp.einsum("bqk,bnk->bqn", queries, keys) / jnp.sqrt(queries.shape[-1])
+  if logit_cap is not None:
+    logits = logit_cap * jnp.tanh(logits / logit_cap)
+  return logits
+
+
 def masked_attention(queries, keys, values, mask, logit_cap: Optional[float] = None):
   """Single-head dot-product attention over valid slots (eq. 2).
 
@@ -168,9 +185,7 @@ def masked_attention(queries, keys, values, mask, logit_cap: Optional[float] = N
   relation is 0 (an all-masked softmax would be 0/0). With `logit_cap` every logit is
   soft-capped to cap * tanh(logit / cap), inside (-cap, cap).
   """
-  logits = jnp.einsum("bqk,bnk->bqn", queries, keys) / jnp.sqrt(queries.shape[-1])
-  if logit_cap is not None:
-    logits = logit_cap * jnp.tanh(logits / logit_cap)
+  logits = attention_logits(queries, keys, logit_cap)
   valid = mask[:, None, :]
   max_logit = jnp.max(jnp.where(valid, logits, -jnp.inf), axis=-1, keepdims=True)
   max_logit = jax.lax.stop_gradient(jnp.where(jnp.isfinite(max_logit), max_logit, 0.0))
@@ -313,9 +328,7 @@ class RelationalObjectDQN(nn.Module):
     if self.config.object_norm == "layer_norm":
       z_read = jnp.where(mask[..., None], layer_normalize(z_obj), 0.0)
     # eq. 2: R(z^{o,i}, Z^o) for every slot, and R(z^k, Z^o) for the navigation head.
-    qk = layer_normalize if self.config.attention_norm == "qk_layer_norm" else (lambda x: x)
-    cap = (self.config.attention_logit_cap if self.config.attention_norm == "logit_soft_cap"
-           else None)
+    qk, cap = self.config.normalize_qk, self.config.logit_cap
     relation = masked_attention(qk(self.object_queries(z_read)), qk(self.object_keys(z_read)),
                                 z_read, mask, cap)
     context_relation = masked_attention(qk(self.context_queries(z_ctx))[:, None, :],
