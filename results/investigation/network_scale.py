@@ -42,9 +42,7 @@ def activations(module, obs):
   config = module.config
   mask = obs.patch_mask.astype(bool)
   z_obj = module.encode_objects(obs)
-  z_read = z_obj
-  if config.object_norm == "layer_norm":
-    z_read = jnp.where(mask[..., None], networks.layer_normalize(z_obj), 0.0)
+  z_read = config.normalize_objects(z_obj, mask)
   ego = module.ego_encoder(obs.ego)
   z_ctx = module.encode_context(obs)
   queries, keys = module.object_queries(z_read), module.object_keys(z_read)

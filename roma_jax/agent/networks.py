@@ -99,6 +99,13 @@ class NetworkConfig:
     """eq. 2's queries or keys as the attention reads them (attention_norm)."""
     return layer_normalize(x) if self.attention_norm == "qk_layer_norm" else x
 
+  def normalize_objects(self, z_obj, mask):
+    """The object encodings [B, N, d_o] the attention and Q heads read (object_norm); padded
+    slots stay 0 under the norm."""
+    if self.object_norm == "layer_norm":
+      return jnp.where(mask[..., None], layer_normalize(z_obj), 0.0)
+    return z_obj
+
   @property
   def logit_cap(self) -> Optional[float]:
     """The soft cap on eq. 2's logits, None unless attention_norm is "logit_soft_cap"."""
@@ -323,10 +330,7 @@ class RelationalObjectDQN(nn.Module):
     z_obj = self.encode_objects(obs)                     # [B, N, d_o]
     z_ctx = self.encode_context(obs)                     # [B, d_ctx]
     num_slots = z_obj.shape[1]
-    # What the attention and the Q heads read (NetworkConfig.object_norm).
-    z_read = z_obj
-    if self.config.object_norm == "layer_norm":
-      z_read = jnp.where(mask[..., None], layer_normalize(z_obj), 0.0)
+    z_read = self.config.normalize_objects(z_obj, mask)  # what the attention and Q heads read
     # eq. 2: R(z^{o,i}, Z^o) for every slot, and R(z^k, Z^o) for the navigation head.
     qk, cap = self.config.normalize_qk, self.config.logit_cap
     relation = masked_attention(qk(self.object_queries(z_read)), qk(self.object_keys(z_read)),
