@@ -95,6 +95,9 @@ flags.DEFINE_float("attention_logit_cap", None, "The cap of --attention_norm=log
 
 flags.DEFINE_string("model_kernel", None, "eq. 14's kernel: dot (the paper's) or cosine "
                     "(unit vectors, App. C.2; wants a larger --model_tau, e.g. 0.1).")
+flags.DEFINE_bool("model_target_gradient", None, "Whether eq. 6's positives and negatives "
+                  "(the encodings at t+1) carry the object-model loss's gradient (default "
+                  "true; --nomodel_target_gradient holds them out, as CURL's keys).")
 
 flags.DEFINE_float("curiosity_scale", None, "Beyond the paper (its sec. 6 idea): intrinsic "
                    "reward scale x the object model's worst forecast error "
@@ -109,7 +112,7 @@ _OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "coll
               "advantage_learning_from", "clip_bootstrap", "clip_advantage_term",
               "prioritized_replay", "priority_exponent", "importance_exponent_start",
               "importance_exponent_end", "object_norm", "attention_norm", "attention_logit_cap",
-              "model_kernel",
+              "model_kernel", "model_target_gradient",
               "curiosity_scale")
 
 

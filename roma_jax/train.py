@@ -73,6 +73,10 @@ class TrainConfig:
   # the loss works in a band |F.(z^- - z^+)| < m tau (learning.md sec. 17). A cosine
   # kernel wants a larger tau (|s_k| <= 2 / tau; the clip m then never binds at tau > 0.024).
   model_kernel: str = "dot"
+  # Beyond the paper, which does not say whether eq. 6's positives and negatives (encodings
+  # at t+1) carry gradient: False holds them out, as CURL's keys and SPR's targets
+  # (objectives.contrastive_object_loss). True lets the loss move them (learning.md sec. 69).
+  model_target_gradient: bool = True
   max_episode_steps: int = 500
   cell_size: float = grid.EnvConfig.cell_size  # metres per grid cell (0.25; 0.5 before)
   # Beyond the paper, a diagnostic (issue 4): the share of training episodes in which the
@@ -363,7 +367,7 @@ def make_loss(config: TrainConfig, network, value_bounds=None):
           is_interaction, key,
           tau=config.model_tau, clip=config.model_clip, num_negatives=config.model_negatives,
           weights=batch.weight,  # prioritized replay: IS-weighted, as L_DQN is
-          kernel=config.model_kernel)
+          kernel=config.model_kernel, target_gradient=config.model_target_gradient)
       model_metrics.update(model_loss=model_loss, model_anchors=model_aux["num_anchors"],
                            positive_cosine=model_aux["positive_cosine"],
                            **positive_match_rates(model_aux["positive_index"],

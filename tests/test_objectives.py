@@ -277,6 +277,30 @@ def test_cosine_kernel_is_the_dot_kernel_on_unit_vectors_and_ignores_scale():
   assert np.isfinite(float(tiny_tau))
 
 
+@functools.partial(jax.jit, static_argnames=("target_gradient",))
+def gradients_with(data, key, target_gradient):
+  """(loss, grads wrt F, z_t, z_next) of the cosine-kernel loss."""
+  def loss_fn(F, z_t, z_next):
+    return contrastive_object_loss(F, z_t, z_next, data["mask_t"], data["mask_next"],
+                                   data["is_interaction"], key, 0.1, num_negatives=K,
+                                   kernel="cosine", target_gradient=target_gradient)[0]
+  return jax.value_and_grad(loss_fn, argnums=(0, 1, 2))(data["F"], data["z_t"],
+                                                        data["z_next"])
+
+
+def test_target_gradient_off_holds_only_the_next_encodings_out():
+  # The value and the anchors' gradients are the same; only z_next (the positives and
+  # negatives) loses its gradient, which it has by default (so the check can fail).
+  data, key = batch(10), jax.random.key(5)
+  loss_on, (g_F_on, g_zt_on, g_next_on) = gradients_with(data, key, True)
+  loss_off, (g_F_off, g_zt_off, g_next_off) = gradients_with(data, key, False)
+  np.testing.assert_allclose(loss_off, loss_on, rtol=1e-6)
+  np.testing.assert_allclose(g_F_off, g_F_on, rtol=1e-5, atol=1e-7)
+  np.testing.assert_allclose(g_zt_off, g_zt_on, rtol=1e-5, atol=1e-7)
+  assert float(jnp.max(jnp.abs(g_next_on))) > 1e-4
+  np.testing.assert_array_equal(g_next_off, np.zeros_like(g_next_off))
+
+
 def test_unknown_kernel_is_rejected():
   with pytest.raises(ValueError, match="Unknown model_kernel 'l1'; valid: dot, cosine"):
     evaluate_kernel(batch(9), jax.random.key(0), 0.1, "l1")

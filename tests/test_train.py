@@ -264,6 +264,36 @@ def test_model_kernel_reaches_the_object_model_loss(trainer):
   np.testing.assert_allclose(m_cos["dqn_loss"], m_dot["dqn_loss"], rtol=1e-6)
 
 
+def test_model_target_gradient_reaches_the_object_model_loss(trainer):
+  # With the targets held out, the loss is the same value, the DQN loss's gradient is
+  # unchanged, and the object model's gradient is the one objectives computes with
+  # z_next behind a stop_gradient (it differs from the default's, so the check can fail).
+  state, _ = jax.jit(trainer.train_step)(jax.jit(trainer.init)(jax.random.key(4)))
+  batch = rb.replay_sample(state.buffer, jax.random.key(1), 32)
+  config = TINY.replace(model_kernel="cosine", model_tau=0.1)
+  on, off = (train.make_train(config.replace(model_target_gradient=flag)) for flag in (True, False))
+
+  def model_grad(tr):
+    loss = lambda p: tr.loss(p, state.target_params, batch, jax.random.key(2))[1][0]["model_loss"]
+    return jax.value_and_grad(loss)(state.params)
+
+  (value_on, grad_on), (value_off, grad_off) = model_grad(on), model_grad(off)
+  np.testing.assert_allclose(value_off, value_on, rtol=1e-6)
+
+  def expected_loss(p):
+    out, out_next = (trainer.network.apply(p, o) for o in (batch.obs, batch.next_obs))
+    F, is_interaction = train.object_model_forecast(trainer.network, p, out, batch)
+    return train.objectives.contrastive_object_loss(
+        F, out.z_obj, jax.lax.stop_gradient(out_next.z_obj), out.mask,
+        out_next.mask & (batch.weight > 0)[:, None], is_interaction, jax.random.key(2),
+        tau=0.1, kernel="cosine", weights=batch.weight)[0]
+
+  chex.assert_trees_all_close(grad_off, jax.grad(expected_loss)(state.params), rtol=1e-4,
+                              atol=1e-7)
+  gap = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), grad_on, grad_off)
+  assert max(jax.tree.leaves(gap)) > 1e-6
+
+
 def test_curiosity_adds_the_object_model_surprise_to_the_reward(trainer):
   # The intrinsic reward is scale x the largest forecast error 1 - cos(F, z_+) over each
   # transition's slots (0 off interactions): the curious loss equals the plain DQN loss on

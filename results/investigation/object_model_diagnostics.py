@@ -16,7 +16,7 @@ def diag(params, tparams, opt, buffer, key):
   out = []
   def one(key):
     k1, k2 = jax.random.split(key)
-    batch = rb.replay_sample(buffer, k1, 200)
+    batch = rb.replay_sample(buffer, k1, 200, n_step=cfg.n_step, gamma=cfg.gamma)
     _, _, _, m, _ = tr.gradient_step(params, tparams, opt, batch, k2)
     return {k: m[k] for k in ("model_loss", "positive_match", "positive_match_visible", "positive_cosine", "model_anchors")}
   return jax.tree.map(jnp.mean, jax.vmap(one)(jax.random.split(key, 10)))

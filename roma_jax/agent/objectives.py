@@ -126,7 +126,8 @@ def sample_negative_indices(key, mask_next, positive_index, num_negatives):
 
 def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, key, tau,
                             clip: Optional[float] = 85.0, num_negatives: int = 20,
-                            negative_index=None, weights=None, kernel: str = "dot"):
+                            negative_index=None, weights=None, kernel: str = "dot",
+                            target_gradient: bool = True):
   """ROMA's contrastive object-model loss (eqs. 6, 12-14; A.1.1) -> (loss, aux).
 
   F [B, N, D]: object-model predictions for the slots at t (eq. 8); z_t, z_next
@@ -142,6 +143,11 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   sampler's mask) give exactly the unweighted mean.
   `kernel` "dot" scores F.z (the paper's); "cosine" scores F.z / (|F| |z|), so the scores
   are bounded by 2 / tau and cannot grow with the encodings (learning.md sec. 17).
+  `target_gradient` False holds z_next (the positives and negatives) out of the gradient,
+  as CURL's keys and SPR's targets are; the encoder then learns from this loss only through
+  F's input. True (the paper's eq. 6, which does not say) lets the loss move the targets too:
+  with the cosine kernel that pushed most object features onto the encoder's leaky-ReLU
+  floor and shrank the encodings the Q heads read 12-15x by 150K (learning.md sec. 69).
   Padded slots and non-anchors are zeroed first (garbage there changes nothing). To
   drop invalid replay samples, AND their mask into is_interaction and mask_next.
 
@@ -154,6 +160,8 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   """
   if kernel not in MODEL_KERNELS:
     raise ValueError(f"Unknown model_kernel {kernel!r}; valid: {', '.join(MODEL_KERNELS)}")
+  if not target_gradient:
+    z_next = jax.lax.stop_gradient(z_next)
   mask_next = mask_next.astype(bool)
   has_next = jnp.any(mask_next, axis=-1)
   anchor = (mask_t.astype(bool) & is_interaction.astype(bool)[:, None]
