@@ -89,7 +89,8 @@ def report(label, trainer, params_per_seed, seeds, frames):
   for s, params in zip(seeds, params_per_seed):
     m = jax.device_get(fn(params, frames))
     print(f"{label:34s} seed {s}: mean ||z_obj|| {m['z_obj']:.3f}, spread across a frame's "
-          f"objects {m['spread']:.3f}, cosine between two objects {m['pair_cosine']:.3f}, on the last leaky ReLU's negative side {100 * m['negative']:.0f}%, "
+          f"objects {m['spread']:.3f}, cosine between two objects {m['pair_cosine']:.3f}, "
+          f"on the last leaky ReLU's negative side {100 * m['negative']:.0f}%, "
           f"||ego|| {m['ego']:.3f}, ||loc|| {m['loc']:.3f}")
 
 

@@ -146,8 +146,9 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   `target_gradient` False holds z_next (the positives and negatives) out of the gradient,
   as CURL's keys and SPR's targets are; the encoder then learns from this loss only through
   F's input. True (the paper's eq. 6, which does not say) lets the loss move the targets too:
-  with the cosine kernel that pushed most object features onto the encoder's leaky-ReLU
-  floor and shrank the encodings the Q heads read 12-15x by 150K (learning.md sec. 69).
+  with the cosine kernel that separates the objects' encodings and shrinks them 12-15x by
+  150K; holding the targets out kept their size, lost the separation and learned
+  toast_bread later (learning.md sec. 69).
   Padded slots and non-anchors are zeroed first (garbage there changes nothing). To
   drop invalid replay samples, AND their mask into is_interaction and mask_next.
 
