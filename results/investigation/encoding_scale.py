@@ -22,7 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from roma_jax import train
-from roma_jax.env import objects as O
 from roma_jax.env.next_step import NextStepAutoReset
 
 sys.path.insert(0, "results/investigation")
@@ -39,8 +38,7 @@ def random_frames(trainer, key):
   k_reset, key = jax.random.split(key)
   state, ts = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, NUM_ENVS),
                                                      env_params)
-  num_actions = O.NUM_NAV + ts.observation.patch_mask.shape[-1] * O.NUM_INTERACTIONS
-  dummy_q = jnp.zeros((NUM_ENVS, num_actions))
+  dummy_q = jnp.zeros(train.valid_action_mask(ts.observation.patch_mask).shape)  # [envs, actions]
 
   def step(carry, key):
     state, obs = carry
