@@ -43,16 +43,10 @@ from roma_jax import replay as rb
 from roma_jax.train import advantage_learning_at, importance_exponent_at
 
 sys.path.insert(0, "results/investigation")
-from run_dir import load_run  # noqa: E402
+from run_dir import PARAM_GROUPS, load_run, restrict_to  # noqa: E402
 
 NUM_REFERENCE = 128
-GROUPS = {
-    "object encoder": ("object_encoder",),
-    "ego + loc encoders": ("ego_encoder", "loc_encoder"),
-    "attention q/k maps": ("object_queries", "object_keys", "context_queries", "context_keys"),
-    "f_int (interaction head)": ("f_int",),
-    "f_nav (navigation head)": ("f_nav",),
-}
+GROUPS = PARAM_GROUPS
 
 logdir = sys.argv[1]
 num_rewarded = int(sys.argv[2]) if len(sys.argv) > 2 else 12
@@ -125,9 +119,7 @@ def step_difference(params, target_params, opt_state, buffer, env_idx, slot_idx,
   return diff, norm, td[0], w[0] / jnp.sum(w)
 
 
-def restrict(diff, modules):
-  return {"params": {k: (v if k in modules else jax.tree.map(jnp.zeros_like, v))
-                     for k, v in diff["params"].items()}}
+restrict = restrict_to
 
 
 rows, carried = {}, {}

@@ -69,3 +69,20 @@ def pose_key(loc, cell_size):
   cell = np.floor(loc[..., :2] / cell_size).astype(np.int64)
   return (((cell[..., 0] * 1000 + cell[..., 1]) * 8 + np.round(loc[..., 4] / 90) % 4) * 8
           + np.round(loc[..., 3] / 30) + 2).astype(np.int64)
+
+
+# Parameter groups of RelationalObjectDQN for per-group readings (reward_step.py,
+# batch_pull.py); the object model's parameters do not enter Q.
+PARAM_GROUPS = {
+    "object encoder": ("object_encoder",),
+    "ego + loc encoders": ("ego_encoder", "loc_encoder"),
+    "attention q/k maps": ("object_queries", "object_keys", "context_queries", "context_keys"),
+    "f_int (interaction head)": ("f_int",),
+    "f_nav (navigation head)": ("f_nav",),
+}
+
+
+def restrict_to(tree, modules):
+  """A params-shaped update with every top-level module outside `modules` zeroed."""
+  return {"params": {k: (v if k in modules else jax.tree.map(jnp.zeros_like, v))
+                     for k, v in tree["params"].items()}}
