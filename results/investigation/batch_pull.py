@@ -26,6 +26,7 @@ from roma_jax.train import advantage_learning_at, importance_exponent_at
 
 sys.path.insert(0, "results/investigation")
 from run_dir import PARAM_GROUPS as GROUPS, load_run, restrict_to as restrict  # noqa: E402
+from run_dir import per_seed_with_rewards  # noqa: E402
 
 NUM_REFERENCE, TRACKED = 128, 64
 
@@ -59,19 +60,11 @@ def own_step(params, target_params, opt_state, buffer, key, exponent, alpha):
 
 
 summary = {}
-for i, seed in enumerate(seeds):
-  sub = jax.tree.map(lambda x: x[i], state)
+for seed, sub, rew_e, rew_s, ref_e, ref_s, _ in per_seed_with_rewards(state, seeds,
+                                                                      NUM_REFERENCE):
   buf = sub.buffer
-  ok = np.asarray(rb.sampleable_mask(buf))
-  rew_e, rew_s = np.nonzero(np.asarray(buf.terminated) & ok)
-  if len(rew_e) == 0:
-    print(f"\nseed {seed}: no rewarded transition")
-    continue
-  rng = np.random.default_rng(seed)
-  all_e, all_s = np.nonzero(ok)
-  pick = rng.choice(len(all_e), size=NUM_REFERENCE, replace=False)
   sets = dict(r=(jnp.asarray(rew_e[:TRACKED], jnp.int32), jnp.asarray(rew_s[:TRACKED], jnp.int32)),
-              u=(jnp.asarray(all_e[pick], jnp.int32), jnp.asarray(all_s[pick], jnp.int32)))
+              u=(jnp.asarray(ref_e, jnp.int32), jnp.asarray(ref_s, jnp.int32)))
   base = {k: float(q_mean(sub.params, buf, *v)) for k, v in sets.items()}
   exponent = importance_exponent_at(cfg, sub.env_steps)
   alpha = advantage_learning_at(cfg, sub.env_steps)

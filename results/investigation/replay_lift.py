@@ -32,7 +32,7 @@ from roma_jax import train
 from roma_jax.train import advantage_learning_at, importance_exponent_at
 
 sys.path.insert(0, "results/investigation")
-from run_dir import load_run  # noqa: E402
+from run_dir import load_run, per_seed_with_rewards  # noqa: E402
 
 NUM_REFERENCE = 512
 TRACKED = 64  # transitions whose Q is read after every update (rewarded, references)
@@ -114,18 +114,9 @@ def q_of(params, buffer, env_idx, slot_idx):
 
 runners = {v: make_updates(v) for v in variants}
 summary = {v: [] for v in variants}
-for i, seed in enumerate(seeds):
-  sub = jax.tree.map(lambda x: x[i], state)
+for seed, sub, rew_e, rew_s, ref_e, ref_s, _ in per_seed_with_rewards(state, seeds,
+                                                                      NUM_REFERENCE):
   buf = sub.buffer
-  ok = np.asarray(rb.sampleable_mask(buf))
-  rew_e, rew_s = np.nonzero(np.asarray(buf.terminated) & ok)
-  if len(rew_e) == 0:
-    print(f"\nseed {seed}: no rewarded transition")
-    continue
-  rng = np.random.default_rng(seed)
-  all_e, all_s = np.nonzero(ok)
-  pick = rng.choice(len(all_e), size=NUM_REFERENCE, replace=False)
-  ref_e, ref_s = all_e[pick], all_s[pick]
   q_r0, q_u0 = q_of(sub.params, buf, rew_e, rew_s), q_of(sub.params, buf, ref_e, ref_s)
   lift0 = q_r0.mean() - q_u0.mean()
   print(f"\nseed {seed}: {len(rew_e)} rewarded transitions; at the checkpoint Q(r) "

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from roma_jax import checkpoint, train
+from roma_jax import replay as rb
 from roma_jax.env import objects as O
 
 
@@ -86,3 +87,27 @@ def restrict_to(tree, modules):
   """A params-shaped update with every top-level module outside `modules` zeroed."""
   return {"params": {k: (v if k in modules else jax.tree.map(jnp.zeros_like, v))
                      for k, v in tree["params"].items()}}
+
+
+def rewarded_and_reference(buffer, seed, num_reference):
+  """(env, slot) indices [n] of the task-completing transitions (terminated: target +1) of a
+  seed's replay, (env, slot) of `num_reference` uniform sampleable ones, and the numpy
+  generator that drew them (seeded by `seed`, for any later draws)."""
+  ok = np.asarray(rb.sampleable_mask(buffer))
+  rew_e, rew_s = np.nonzero(np.asarray(buffer.terminated) & ok)
+  rng = np.random.default_rng(seed)
+  all_e, all_s = np.nonzero(ok)
+  pick = rng.choice(len(all_e), size=num_reference, replace=False)
+  return rew_e, rew_s, all_e[pick], all_s[pick], rng
+
+
+def per_seed_with_rewards(state, seeds, num_reference):
+  """Yields (seed, that seed's TrainState, *rewarded_and_reference(...)) for each seed of a
+  seed-vmapped state whose replay holds a rewarded transition; says so for those without."""
+  for i, seed in enumerate(seeds):
+    sub = jax.tree.map(lambda x: x[i], state)
+    found = rewarded_and_reference(sub.buffer, seed, num_reference)
+    if len(found[0]) == 0:
+      print(f"\nseed {seed}: no rewarded transition")
+      continue
+    yield (seed, sub) + found
