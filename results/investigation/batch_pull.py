@@ -25,8 +25,7 @@ from roma_jax import replay as rb
 from roma_jax.train import advantage_learning_at, importance_exponent_at
 
 sys.path.insert(0, "results/investigation")
-from run_dir import PARAM_GROUPS as GROUPS, load_run, restrict_to as restrict  # noqa: E402
-from run_dir import per_seed_with_rewards  # noqa: E402
+from run_dir import PARAM_GROUPS, load_run, per_seed_with_rewards, restrict_to  # noqa: E402
 
 NUM_REFERENCE, TRACKED = 128, 64
 
@@ -69,14 +68,14 @@ for seed, sub, rew_e, rew_s, ref_e, ref_s, _ in per_seed_with_rewards(state, see
   exponent = importance_exponent_at(cfg, sub.env_steps)
   alpha = advantage_learning_at(cfg, sub.env_steps)
   key = jax.random.key(2000 + seed)
-  rows = {True: {g: [] for g in ["all"] + list(GROUPS)},
-          False: {g: [] for g in ["all"] + list(GROUPS)}}
+  rows = {True: {g: [] for g in ["all"] + list(PARAM_GROUPS)},
+          False: {g: [] for g in ["all"] + list(PARAM_GROUPS)}}
   for b in range(num_batches):
     key, k = jax.random.split(key)
     diff, rewarded = own_step(sub.params, sub.target_params, sub.opt_state, buf, k, exponent,
                               alpha)
-    for g in ["all"] + list(GROUPS):
-      p = optax.apply_updates(sub.params, diff if g == "all" else restrict(diff, GROUPS[g]))
+    for g in ["all"] + list(PARAM_GROUPS):
+      p = optax.apply_updates(sub.params, diff if g == "all" else restrict_to(diff, PARAM_GROUPS[g]))
       d = {k2: float(q_mean(p, buf, *v)) - base[k2] for k2, v in sets.items()}
       rows[bool(rewarded > 0)][g].append((d["r"], d["u"]))
   print(f"\nseed {seed}: {len(rew_e)} rewarded transitions (first {min(len(rew_e), TRACKED)} "
@@ -84,7 +83,7 @@ for seed, sub, rew_e, rew_s, ref_e, ref_s, _ in per_seed_with_rewards(state, see
         f"{len(rows[False]['all'])}")
   for has_reward in (True, False):
     label = "with a reward" if has_reward else "without"
-    for g in ["all"] + list(GROUPS):
+    for g in ["all"] + list(PARAM_GROUPS):
       a = np.asarray(rows[has_reward][g]).reshape(-1, 2)
       if len(a) == 0:
         continue

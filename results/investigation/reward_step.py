@@ -43,10 +43,9 @@ from roma_jax import replay as rb
 from roma_jax.train import advantage_learning_at, importance_exponent_at
 
 sys.path.insert(0, "results/investigation")
-from run_dir import PARAM_GROUPS, load_run, restrict_to  # noqa: E402
+from run_dir import PARAM_GROUPS, load_run, per_seed_with_rewards, restrict_to  # noqa: E402
 
 NUM_REFERENCE = 128
-GROUPS = PARAM_GROUPS
 
 logdir = sys.argv[1]
 num_rewarded = int(sys.argv[2]) if len(sys.argv) > 2 else 12
@@ -84,13 +83,9 @@ def is_weights(buffer, env_idx, slot_idx, exponent):
 def q_taken(params, buffer, env_idx, slot_idx):
   batch = rb.replay_gather(buffer, env_idx, slot_idx, jnp.ones(env_idx.shape, jnp.float32))
   out = net.apply(params, batch.obs)
-  z = jnp.linalg.norm(cfg_normalize(out.z_obj, out.mask), axis=-1)
+  z = jnp.linalg.norm(net.config.normalize_objects(out.z_obj, out.mask), axis=-1)
   z_mean = jnp.sum(jnp.where(out.mask, z, 0.0)) / jnp.maximum(jnp.sum(out.mask), 1)
   return jnp.take_along_axis(out.q, batch.action[:, None], 1)[:, 0], z_mean
-
-
-def cfg_normalize(z_obj, mask):
-  return net.config.normalize_objects(z_obj, mask)
 
 
 @jax.jit
@@ -119,22 +114,11 @@ def step_difference(params, target_params, opt_state, buffer, env_idx, slot_idx,
   return diff, norm, td[0], w[0] / jnp.sum(w)
 
 
-restrict = restrict_to
-
-
 rows, carried = {}, {}
-for i, seed in enumerate(seeds):
-  sub = jax.tree.map(lambda x: x[i], state)
+for seed, sub, rew_e, rew_s, ref_e, ref_s, rng in per_seed_with_rewards(state, seeds,
+                                                                        NUM_REFERENCE):
   buf = sub.buffer
-  ok = np.asarray(rb.sampleable_mask(buf))
-  rew_e, rew_s = np.nonzero(np.asarray(buf.terminated) & ok)
-  rng = np.random.default_rng(seed)
-  all_e, all_s = np.nonzero(ok)
-  pick = rng.choice(len(all_e), size=NUM_REFERENCE, replace=False)
-  ref_e, ref_s = jnp.asarray(all_e[pick], jnp.int32), jnp.asarray(all_s[pick], jnp.int32)
-  if len(rew_e) == 0:
-    print(f"\nseed {seed}: no rewarded transition in the replay")
-    continue
+  ref_e, ref_s = jnp.asarray(ref_e, jnp.int32), jnp.asarray(ref_s, jnp.int32)
   chosen = rng.choice(len(rew_e), size=min(num_rewarded, len(rew_e)), replace=False)
   exponent = importance_exponent_at(cfg, sub.env_steps)
   alpha = advantage_learning_at(cfg, sub.env_steps)
@@ -147,10 +131,11 @@ for i, seed in enumerate(seeds):
   q_trk0 = q_taken(sub.params, buf, trk_e, trk_s)[0]
   variants = [("eq. 9 as trained", 1.0)] + ([("DQN term alone", 0.0)]
                                              if dqn_alone and cfg.agent == "roma" else [])
-  out = {name: {g: [] for g in ["all"] + list(GROUPS)} for name, _ in variants}
+  out = {name: {g: [] for g in ["all"] + list(PARAM_GROUPS)} for name, _ in variants}
   norms, tds, weights = [], [], []
   for n, j in enumerate(chosen):
     r_e, r_s = jnp.int32(rew_e[j]), jnp.int32(rew_s[j])
+    q_r_before = float(q_taken(sub.params, buf, r_e[None], r_s[None])[0][0])
     for b in range(num_batches):
       key, k_draw, k_loss = jax.random.split(key, 3)
       env_idx, slot_idx, _ = rb.replay_sample_prioritized_indices(buf, k_draw, cfg.batch_size,
@@ -161,11 +146,10 @@ for i, seed in enumerate(seeds):
                                             alpha, beta_scale)
         if beta_scale == 1.0:
           norms.append(float(norm)), tds.append(abs(float(td))), weights.append(float(w))
-        for g in ["all"] + list(GROUPS):
-          d = diff if g == "all" else restrict(diff, GROUPS[g])
+        for g in ["all"] + list(PARAM_GROUPS):
+          d = diff if g == "all" else restrict_to(diff, PARAM_GROUPS[g])
           p = optax.apply_updates(sub.params, d)
-          q_r = float(q_taken(p, buf, r_e[None], r_s[None])[0][0]) - float(
-              q_taken(sub.params, buf, r_e[None], r_s[None])[0][0])
+          q_r = float(q_taken(p, buf, r_e[None], r_s[None])[0][0]) - q_r_before
           q_u = float(jnp.mean(q_taken(p, buf, ref_e, ref_s)[0] - q_ref0))
           d_trk = np.asarray(q_taken(p, buf, trk_e, trk_s)[0] - q_trk0)
           others = tracked != j
@@ -182,7 +166,7 @@ for i, seed in enumerate(seeds):
         f"references {float(z_ref):.3f}")
   for name, _ in variants:
     print(f"  one draw of r, {name} (first Adam step of it; x1e-3):")
-    for g in ["all"] + list(GROUPS):
+    for g in ["all"] + list(PARAM_GROUPS):
       a = np.asarray(out[name][g])
       lift = a[:, 0] - a[:, 1]
       print(f"    {g:26s} dQ(r) {1e3 * a[:, 0].mean():+8.3f}  dQ(ref) {1e3 * a[:, 1].mean():+8.3f}"
