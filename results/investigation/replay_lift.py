@@ -19,6 +19,7 @@ variants (default: as_trained; roma also takes the others):
   as_trained    the run's config
   no_model      model_beta 0 for these updates (the object model's gradient removed)
   frozen_objects  the object encoder's parameters held fixed (its update zeroed)
+  frozen_context  the ego and loc encoders' parameters held fixed (the context every head reads)
 """
 import sys
 
@@ -53,9 +54,9 @@ def make_updates(variant):
     if cfg.agent != "roma":
       raise SystemExit("no_model is for roma runs")
     config = cfg.replace(model_beta=0.0)
-  elif variant not in ("as_trained", "frozen_objects"):
+  elif variant not in ("as_trained", "frozen_objects", "frozen_context"):
     raise SystemExit(f"unknown variant {variant!r}; valid: as_trained, no_model, "
-                     "frozen_objects")
+                     "frozen_objects, frozen_context")
   tr = train.make_train(config)
   gradient_step = tr.gradient_step
 
@@ -74,9 +75,11 @@ def make_updates(variant):
           n_step=config.n_step, gamma=config.gamma)
       new_params, target_params, opt_state, metrics, td = gradient_step(
           params, target_params, opt_state, batch, k_loss, alpha)
-      if variant == "frozen_objects":
+      frozen = {"frozen_objects": ("object_encoder",),
+                "frozen_context": ("ego_encoder", "loc_encoder")}.get(variant, ())
+      if frozen:
         new_params = {"params": {**new_params["params"],
-                                 "object_encoder": params["params"]["object_encoder"]}}
+                                 **{m: params["params"][m] for m in frozen}}}
       priority, max_priority = rb.replay_update_priorities(
           priority, max_priority, env_idx, slot_idx, td, batch.weight,
           config.priority_exponent)
