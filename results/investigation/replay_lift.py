@@ -33,11 +33,12 @@ from roma_jax import train
 from roma_jax.train import advantage_learning_at, importance_exponent_at
 
 sys.path.insert(0, "results/investigation")
-from run_dir import load_run, per_seed_with_rewards  # noqa: E402
+from run_dir import load_run, per_seed_with_rewards, replay_only_update  # noqa: E402
 
 NUM_REFERENCE = 512
 TRACKED = 64  # transitions whose Q is read after every update (rewarded, references)
 CHUNK = 128
+FROZEN = {"frozen_objects": ("object_encoder",), "frozen_context": ("ego_encoder", "loc_encoder")}
 
 logdir = sys.argv[1]
 num_updates = int(sys.argv[2]) if len(sys.argv) > 2 else 1000
@@ -54,9 +55,9 @@ def make_updates(variant):
     if cfg.agent != "roma":
       raise SystemExit("no_model is for roma runs")
     config = cfg.replace(model_beta=0.0)
-  elif variant not in ("as_trained", "frozen_objects", "frozen_context"):
+  elif variant != "as_trained" and variant not in FROZEN:
     raise SystemExit(f"unknown variant {variant!r}; valid: as_trained, no_model, "
-                     "frozen_objects, frozen_context")
+                     f"{', '.join(FROZEN)}")
   tr = train.make_train(config)
   gradient_step = tr.gradient_step
 
@@ -68,27 +69,15 @@ def make_updates(variant):
       return jnp.sum(jnp.where(mask, q, 0.0)) / jnp.sum(mask)
 
     def body(carry, k):
-      params, target_params, opt_state, priority, max_priority = carry
-      k_sample, k_loss = jax.random.split(k)
-      batch, (env_idx, slot_idx) = rb.replay_sample_prioritized(
-          buffer.replace(priority=priority), k_sample, config.batch_size, exponent,
-          n_step=config.n_step, gamma=config.gamma)
-      new_params, target_params, opt_state, metrics, td = gradient_step(
-          params, target_params, opt_state, batch, k_loss, alpha)
-      frozen = {"frozen_objects": ("object_encoder",),
-                "frozen_context": ("ego_encoder", "loc_encoder")}.get(variant, ())
-      if frozen:
-        new_params = {"params": {**new_params["params"],
-                                 **{m: params["params"][m] for m in frozen}}}
-      priority, max_priority = rb.replay_update_priorities(
-          priority, max_priority, env_idx, slot_idx, td, batch.weight,
-          config.priority_exponent)
+      params = carry[0]
+      carry, batch, (env_idx, slot_idx), metrics = replay_only_update(
+          config, gradient_step, buffer, carry, k, exponent, alpha, FROZEN.get(variant, ()))
+      new_params = carry[0]
       drawn_rewarded = jnp.sum(buffer.terminated[env_idx, slot_idx] & (batch.weight > 0))
       # What this update does to the tracked means: split later by whether it drew a reward.
       dq_r = q_mean(new_params, rewarded) - q_mean(params, rewarded)
       dq_u = q_mean(new_params, reference) - q_mean(params, reference)
-      return ((new_params, target_params, opt_state, priority, max_priority),
-              (drawn_rewarded, metrics["grad_norm"], dq_r, dq_u))
+      return carry, (drawn_rewarded, metrics["grad_norm"], dq_r, dq_u)
 
     carry = (params, target_params, opt_state, buffer.priority, buffer.max_priority)
     (params, *_), (drawn, norms, dq_r, dq_u) = jax.lax.scan(

@@ -34,7 +34,7 @@ from roma_jax import replay as rb
 from roma_jax.train import advantage_learning_at, importance_exponent_at
 
 sys.path.insert(0, "results/investigation")
-from run_dir import load_run, per_seed_with_rewards  # noqa: E402
+from run_dir import load_run, per_seed_with_rewards, replay_only_update  # noqa: E402
 
 NUM_REFERENCE = 512   # as replay_lift.py, so the references (and the rng) are the same
 TRACKED = 64
@@ -62,23 +62,16 @@ def values(params, tracked):
 def run(params, target_params, opt_state, buffer, key, exponent, alpha, rewarded,
         reference, rew_e, rew_s):
   def body(carry, k):
-    params, target_params, opt_state, priority, max_priority = carry
-    k_sample, k_loss = jax.random.split(k)
-    batch, (env_idx, slot_idx) = rb.replay_sample_prioritized(
-        buffer.replace(priority=priority), k_sample, cfg.batch_size, exponent,
-        n_step=cfg.n_step, gamma=cfg.gamma)
-    params, target_params, opt_state, metrics, td = gradient_step(
-        params, target_params, opt_state, batch, k_loss, alpha)
-    priority, max_priority = rb.replay_update_priorities(
-        priority, max_priority, env_idx, slot_idx, td, batch.weight, cfg.priority_exponent)
+    carry, batch, (env_idx, slot_idx), _ = replay_only_update(
+        cfg, gradient_step, buffer, carry, k, exponent, alpha)
+    params, target_params = carry[0], carry[1]
     hit = ((env_idx[None, :] == rew_e[:, None]) & (slot_idx[None, :] == rew_s[:, None])
            & (batch.weight > 0)[None, :])
     q_r, _ = values(params, rewarded)
     q_ref, _ = values(params, reference)
     q_old, max_old = values(target_params, rewarded)
     ref_mean = jnp.sum(jnp.where(reference[2], q_ref, 0.0)) / jnp.sum(reference[2])
-    return ((params, target_params, opt_state, priority, max_priority),
-            (jnp.sum(hit, axis=1), q_r, ref_mean, q_old, max_old))
+    return carry, (jnp.sum(hit, axis=1), q_r, ref_mean, q_old, max_old)
 
   carry = (params, target_params, opt_state, buffer.priority, buffer.max_priority)
   _, trace = jax.lax.scan(body, carry, jax.random.split(key, num_updates))

@@ -111,3 +111,27 @@ def per_seed_with_rewards(state, seeds, num_reference):
       print(f"\nseed {seed}: no rewarded transition")
       continue
     yield (seed, sub) + found
+
+
+def replay_only_update(config, gradient_step, buffer, carry, key, exponent, alpha,
+                       frozen_modules=()):
+  """One of the run's updates on its replay as it stands (replay_lift.py, reward_trace.py):
+  a prioritized batch with the run's IS exponent and n-step targets, the gradient step (with
+  its soft target update), then the batch's new priorities; no collection. carry = (params,
+  target_params, opt_state, priority, max_priority). frozen_modules: top-level modules whose
+  parameters keep their old values (the target update still sees the stepped ones).
+  -> (carry, batch, (env_idx, slot_idx), metrics)."""
+  params, target_params, opt_state, priority, max_priority = carry
+  k_sample, k_loss = jax.random.split(key)
+  batch, (env_idx, slot_idx) = rb.replay_sample_prioritized(
+      buffer.replace(priority=priority), k_sample, config.batch_size, exponent,
+      n_step=config.n_step, gamma=config.gamma)
+  new_params, target_params, opt_state, metrics, td = gradient_step(
+      params, target_params, opt_state, batch, k_loss, alpha)
+  if frozen_modules:
+    new_params = {"params": {**new_params["params"],
+                             **{m: params["params"][m] for m in frozen_modules}}}
+  priority, max_priority = rb.replay_update_priorities(
+      priority, max_priority, env_idx, slot_idx, td, batch.weight, config.priority_exponent)
+  return ((new_params, target_params, opt_state, priority, max_priority), batch,
+          (env_idx, slot_idx), metrics)
