@@ -19,7 +19,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from roma_jax import replay as rb
-from roma_jax.agent.networks import masked_attention
 from roma_jax.env import objects as O
 
 sys.path.insert(0, "results/investigation")
@@ -34,23 +33,13 @@ print(f"{logdir}: agent {cfg.agent}, env_steps {np.asarray(state.env_steps).toli
 
 @jax.jit
 def head_inputs(params, buffer, env_idx, slot_idx):
-  """f_int's input parts z^o, R, z^k [B, N, d] and the whole input per slot, the mask, actions."""
+  """f_int's input parts z^o (as the heads read it), R, z^k [B, N, d], its whole input per slot,
+  the slot mask and the actions, from the network's own outputs (QOutput)."""
   batch = rb.replay_gather(buffer, env_idx, slot_idx, jnp.ones(env_idx.shape, jnp.float32))
-
-  def parts(module, obs):
-    mask = obs.patch_mask.astype(bool)
-    z_obj = module.encode_objects(obs)
-    z_ctx = module.encode_context(obs)
-    z_read = module.config.normalize_objects(z_obj, mask)
-    qk, cap = module.config.normalize_qk, module.config.logit_cap
-    relation = masked_attention(qk(module.object_queries(z_read)), qk(module.object_keys(z_read)),
-                                z_read, mask, cap)
-    ctx = jnp.broadcast_to(z_ctx[:, None, :], z_ctx.shape[:1] + z_read.shape[1:2] + z_ctx.shape[1:])
-    x = jnp.concatenate([z_read, relation, ctx], axis=-1)
-    return z_read, relation, ctx, x, mask
-
-  z, r, c, x, mask = net.apply(params, batch.obs, method=parts)
-  return z, r, c, x, mask, batch.action
+  out = net.apply(params, batch.obs)
+  z = net.config.normalize_objects(out.z_obj, out.mask)
+  c = jnp.broadcast_to(out.context[:, None, :], z.shape[:2] + out.context.shape[1:])
+  return z, out.relation, c, jnp.concatenate([z, out.relation, c], -1), out.mask, batch.action
 
 
 def cos(a, b):
