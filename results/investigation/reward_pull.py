@@ -67,12 +67,16 @@ def adam_preconditioner(opt_state, params):
   return jax.tree.map(lambda v: 1.0 / (jnp.sqrt(v / correction) + cfg.adam_eps), adam.nu)
 
 
+def row_grad(params, o, a):
+  """grad_theta Q(s, a) of one (unbatched) observation and action."""
+  return jax.grad(lambda p: q_taken(p, jax.tree.map(lambda x: x[None], o), a[None])[0])(params)
+
+
 @jax.jit
 def directions(params, opt_state, obs, action):
   """D g for each of the tracked (obs, action) rows, stacked on a leading axis."""
   D = adam_preconditioner(opt_state, params)
-  grads = jax.vmap(lambda o, a: jax.grad(
-      lambda p: q_taken(p, jax.tree.map(lambda x: x[None], o), a[None])[0])(params))(obs, action)
+  grads = jax.vmap(lambda o, a: row_grad(params, o, a))(obs, action)
   return jax.tree.map(lambda g, d: g * d, grads, D)
 
 
@@ -83,7 +87,7 @@ def kernels(params, opt_state, tangents, obs, action):
   f = lambda p: q_taken(p, obs, action)
   k = jax.vmap(lambda t: jax.jvp(f, (params,), (t,))[1])(tangents).T
   def self_kernel(o, a):
-    g = jax.grad(lambda p: q_taken(p, jax.tree.map(lambda x: x[None], o), a[None])[0])(params)
+    g = row_grad(params, o, a)
     return sum(jnp.sum(x * x * d) for x, d in zip(jax.tree.leaves(g), jax.tree.leaves(D)))
   self_k = jax.vmap(self_kernel)(obs, action)
   return k, self_k
@@ -106,7 +110,7 @@ def draw(params, target_params, buffer, key, exponent, alpha):
 
 
 @jax.jit
-def clip_factor(params, target_params, opt_state, buffer, key, exponent, alpha):
+def clip_factor(params, target_params, buffer, key, exponent, alpha):
   batch, _ = rb.replay_sample_prioritized(buffer, key, cfg.batch_size, exponent,
                                           n_step=cfg.n_step, gamma=cfg.gamma)
   grads = jax.grad(lambda p: trainer.loss(p, target_params, batch, key, alpha)[0])(params)
@@ -177,7 +181,7 @@ for seed, sub, rew_e, rew_s, ref_e, ref_s, _ in per_seed_with_rewards(state, see
       cosine[g] += np.where(m, cos, 0.0).sum(0)
       count[g] += m.sum(0)
     per_chunk.append([np.where(group == g, c_ij, 0.0).sum(0).mean() for g in range(len(GROUPS))])
-  factor = float(np.median([clip_factor(sub.params, sub.target_params, sub.opt_state, buf,
+  factor = float(np.median([clip_factor(sub.params, sub.target_params, buf,
                                         jax.random.key(3000 + seed + 10 * b), exponent, alpha)
                             for b in range(20)]))
   scale = 2 * cfg.learning_rate * factor / total_w * 1e3
