@@ -2,6 +2,7 @@ r"""A sweep over tasks x agents x seeds, with per-seed results files that can be
 
     python -m launch.experiment                               # 3 tasks x gt,roma,rodqn x 3 seeds
     python -m launch.experiment --tasks=fill_cup --agents=roma --num_seeds=5 --dry_run
+    python -m launch.experiment --setting=shared_1000 --agents=gt,roma  # the README's setting
     python -m launch.experiment --set=learning_rate=1.8e-5 --set=model_beta=0.01 \
         --results_dir=results/lr_sweep --runs_dir=runs/lr_sweep
 
@@ -36,7 +37,7 @@ import typing
 
 from absl import app, flags
 
-from launch.runner import AGENTS, CSV_COLUMNS, RunSetupError, run_training
+from launch.runner import AGENTS, CSV_COLUMNS, SETTINGS, RunSetupError, run_training
 
 FLAGS = flags.FLAGS
 flags.DEFINE_list("tasks", ["toast_bread", "cook_potato", "fill_cup"],
@@ -48,8 +49,13 @@ flags.DEFINE_integer("total_steps", 500_000, "Environment samples per seed.")
 flags.DEFINE_enum("preset", "cpu", ["cpu", "paper"], "Environment and network sizes.")
 flags.DEFINE_string("results_dir", "results", "Per-seed CSV and JSON files (to commit).")
 flags.DEFINE_string("runs_dir", "runs/experiment", "Checkpoints and raw logs of the runs.")
+flags.DEFINE_enum("setting", "paper", SETTINGS, "Named "
+                  "hyperparameters (roma_jax.settings) that --set overrides: paper (TrainConfig's "
+                  "defaults), shared (one DQN setting for every agent, README) or shared_1000 "
+                  "(the same with 1000 updates per collection).")
 flags.DEFINE_multi_string("set", [], "key=value TrainConfig override for every run, e.g. "
-                          "--set=learning_rate=1e-4 --set=model_clip=none (repeatable).")
+                          "--set=learning_rate=1e-4 --set=model_clip=none (repeatable), "
+                          "applied over --setting's values.")
 flags.DEFINE_integer("checkpoint_every", 100_000, "Environment steps between checkpoints.")
 flags.DEFINE_integer("keep_checkpoints_from", None, "Keep every checkpoint from this many "
                      "environment steps on, as <run dir>/snapshots/checkpoint_<steps>.msgpack "
@@ -401,13 +407,13 @@ def main(argv):
     raise app.UsageError(f"--keep_checkpoints_from must be >= 0 environment steps (or "
                          f"unset), got {FLAGS.keep_checkpoints_from}")
   overrides = parse_overrides(FLAGS.set)
-  from roma_jax.train import TrainConfig
+  from roma_jax.settings import make_config
   seeds = list(range(FLAGS.seed, FLAGS.seed + FLAGS.num_seeds))
   jobs, errors = [], []
   for task in tasks:
     for agent in agents:
       try:
-        config = TrainConfig(task=task, agent=agent, preset=FLAGS.preset,
+        config = make_config(FLAGS.setting, task=task, agent=agent, preset=FLAGS.preset,
                              total_steps=FLAGS.total_steps, **overrides).validate()
       except ValueError as e:
         raise app.UsageError(f"{task}/{agent}: {e}") from e

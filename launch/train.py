@@ -3,6 +3,7 @@
     python -m launch.train --task=toast_bread                 # ROMA, 500K samples, cpu preset
     python -m launch.train --task=fill_cup --agent=gt --num_seeds=3 --logdir=runs/fill_gt
     python -m launch.train --logdir=runs/fill_gt --resume     # continue after a crash
+    python -m launch.train --setting=shared_1000 --learning_rate=2e-4  # flags over a setting
 
 Writes <logdir>/metrics.csv (one row per evaluation per seed, appended as it goes),
 <logdir>/config.json, checkpoints <logdir>/checkpoint.msgpack (atomically replaced) and,
@@ -15,13 +16,17 @@ from absl import app, flags
 
 # The loop lives in launch/runner.py (no flags there, so other launchers can use it);
 # CSV_COLUMNS and MetricsLog stay importable from here.
-from launch.runner import AGENTS as _AGENTS, RunSetupError, run_training
+from launch.runner import AGENTS as _AGENTS, SETTINGS as _SETTINGS, RunSetupError, run_training
 from launch.runner import CSV_COLUMNS, MetricsLog  # noqa: F401
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("task", "toast_bread", "Grid Kitchen task (see README).")
 flags.DEFINE_enum("agent", "roma", _AGENTS, "Agent: ROMA, Relational Object-DQN, ground truth.")
 flags.DEFINE_enum("preset", "cpu", ["cpu", "paper"], "Environment and network sizes.")
+flags.DEFINE_enum("setting", "paper", _SETTINGS, "Named hyperparameters (roma_jax.settings) "
+                  "that the flags below override: paper (TrainConfig's defaults), shared (one "
+                  "DQN setting for every agent, README) or shared_1000 (the same with 1000 "
+                  "updates per collection).")
 flags.DEFINE_integer("seed", 0, "First seed; seeds are seed .. seed+num_seeds-1.")
 flags.DEFINE_integer("num_seeds", 1, "Independent seeds trained together (vmapped).")
 flags.DEFINE_integer("total_steps", 500_000, "Environment samples per seed.")
@@ -34,7 +39,8 @@ flags.DEFINE_integer("keep_checkpoints_from", None, "Keep every checkpoint from 
 flags.DEFINE_bool("randomize_layout", False, "Random object placements every episode.")
 flags.DEFINE_bool("distributed", False, "Call jax.distributed.initialize() first (multi-host: "
                   "process k trains seeds seed + k*num_seeds ... into <logdir>/process_<k>).")
-# Hyperparameter overrides (Table 3 defaults live in roma_jax.train.TrainConfig).
+# Hyperparameter overrides, over --setting's values (Table 3 defaults live in
+# roma_jax.train.TrainConfig).
 flags.DEFINE_float("learning_rate", None, "AdamW learning rate.")
 flags.DEFINE_float("learning_rate_end", None, "Beyond the paper, which keeps the rate fixed: "
                    "decay it linearly to this value over the run's updates (unset: constant).")
@@ -117,7 +123,7 @@ _OVERRIDES = ("learning_rate", "learning_rate_end", "updates_per_collect", "coll
 
 
 def config_from_flags():
-  from roma_jax.train import TrainConfig
+  from roma_jax.settings import make_config
   import roma_jax
   if FLAGS.task not in roma_jax.TASK_NAMES:
     raise app.UsageError(f"--task={FLAGS.task!r} is not a task; valid: "
@@ -127,7 +133,7 @@ def config_from_flags():
   overrides = {k: FLAGS[k].value for k in _OVERRIDES if FLAGS[k].value is not None}
   if "model_clip" in overrides and overrides["model_clip"] <= 0:
     overrides["model_clip"] = None
-  config = TrainConfig(task=FLAGS.task, agent=FLAGS.agent, preset=FLAGS.preset,
+  config = make_config(FLAGS.setting, task=FLAGS.task, agent=FLAGS.agent, preset=FLAGS.preset,
                        total_steps=FLAGS.total_steps,
                        randomize_layout=FLAGS.randomize_layout, **overrides)
   try:

@@ -187,3 +187,32 @@ def test_invalid_config_exits_nonzero(tmp_path):
   out = _experiment(tmp_path, sets=["--set=eval_every=33"], timeout=120)
   assert out.returncode != 0 and "make_coffee_nt/gt: eval_every=33" in out.stderr
   assert not os.path.exists(tmp_path / "runs") and not os.path.exists(tmp_path / "results")
+
+
+_GT_1000 = ("results/tuning/gt_prioritized_is_0.4_lr_1e-4_n_step_5_eps_1m_al_0.5_clip_bootstrap_"
+            "eta2_1e-3_soft_cap_15_updates_1000")
+
+
+def _plan_committed(tmp_path, *args):
+  """A dry run (it reads, never writes) over the committed 1000-update gt results."""
+  cmd = [sys.executable, "-m", "launch.experiment", "--agents=gt", "--num_seeds=3",
+         f"--results_dir={_GT_1000}", f"--runs_dir={tmp_path}/runs", "--dry_run", *args]
+  return subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=_ROOT)
+
+
+def test_setting_flag_finds_the_committed_runs_and_set_overrides_it(tmp_path):
+  # --setting=shared_1000 builds the configs those runs had: all 3 tasks are finished.
+  out = _plan_committed(tmp_path, "--setting=shared_1000")
+  assert out.returncode == 0, out.stderr[-3000:]
+  assert "0 run(s) to do, 3 skipped" in out.stdout
+  # --set applies over the setting, so these are other runs than the ones on disk.
+  out = _plan_committed(tmp_path, "--setting=shared_1000", "--set=updates_per_collect=500",
+                        "--tasks=fill_cup")
+  assert out.returncode != 0 and "updates_per_collect: saved 1000, requested 500" in out.stderr
+  # Without the setting, the paper's defaults differ from the runs in many fields.
+  out = _plan_committed(tmp_path, "--tasks=fill_cup")
+  assert out.returncode != 0 and "n_step: saved 5, requested 1" in out.stderr
+  out = _plan_committed(tmp_path, "--setting=tuned")
+  assert out.returncode != 0 and "--setting=tuned" in out.stderr
+  assert "<paper|shared|shared_1000>" in out.stderr
+  assert not os.path.exists(tmp_path / "runs")

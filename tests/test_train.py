@@ -569,10 +569,28 @@ def test_resumed_metrics_log_keeps_rows_written_before_a_column_existed(tmp_path
   assert rows[1]["success_rate"] == "0.5" and rows[2]["success_rate"] == "0.25"
 
 
+def test_launcher_setting_flag_and_flags_over_it():
+  from absl import flags
+  from absl.testing import flagsaver
+  from launch import train as launcher
+  from roma_jax import settings
+  flags.FLAGS.unparse_flags()
+  flags.FLAGS(["launch.train"])
+  with flagsaver.flagsaver(setting="shared_1000", task="fill_cup", agent="roma",
+                           learning_rate=2e-4):
+    config = launcher.config_from_flags()
+  assert config == settings.make_config("shared_1000", task="fill_cup", agent="roma",
+                                        learning_rate=2e-4)
+  assert config.updates_per_collect == 1000 and config.learning_rate == 2e-4
+  with flagsaver.flagsaver(task="fill_cup"):  # --setting=paper: the defaults
+    assert launcher.config_from_flags() == train.TrainConfig(task="fill_cup")
+
+
 @pytest.mark.parametrize("args, message", [
     (["--agent=dqn"], "roma"),
     (["--task=boil_water"], "toast_bread"),
     (["--preset=huge"], "paper"),
+    (["--setting=tuned"], "<paper|shared|shared_1000>"),
     (["--num_seeds=0"], "num_seeds"),
     (["--object_norm=l2"], "layer_norm"),
     (["--attention_norm=l2"], "logit_soft_cap"),

@@ -1,0 +1,79 @@
+"""roma_jax.settings: the named settings build the configs the committed results ran with."""
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import os
+
+import pytest
+
+from launch import runner
+from roma_jax import settings, train
+from roma_jax.agent import networks
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_SHARED_500 = ("results/tuning/gt_prioritized_is_0.4_lr_1e-4_n_step_5_eps_1m_al_0.5_"
+               "clip_bootstrap_eta2_1e-3_soft_cap_15",
+               "results/tuning/prioritized_is_0.4_lr_1e-4_n_step_5_eps_1m_al_0.5_"
+               "clip_bootstrap_eta2_1e-3_soft_cap_15",
+               "results/tuning/prioritized_is_0.4_cosine_kernel_beta_0.03_lr_1e-4_n_step_5_"
+               "eps_1m_al_0.5_clip_bootstrap_eta2_1e-3_soft_cap_15")
+_SHARED_1000 = tuple(d + "_updates_1000" for d in (_SHARED_500[0], _SHARED_500[2]))
+
+
+def test_launchers_name_the_library_settings_and_agents():
+  # launch/runner.py keeps copies so that flags are defined without importing jax.
+  assert runner.SETTINGS == settings.SETTING_NAMES
+  assert runner.AGENTS == networks.AGENTS
+
+
+def test_paper_is_the_defaults_and_fields_win_over_the_setting():
+  for agent in networks.AGENTS:
+    assert settings.setting_overrides("paper", agent) == {}
+    assert settings.make_config("paper", agent=agent) == train.TrainConfig(agent=agent)
+  config = settings.make_config("shared_1000", agent="roma", task="fill_cup",
+                                learning_rate=2e-4, updates_per_collect=250)
+  assert (config.learning_rate, config.updates_per_collect, config.task) == (2e-4, 250,
+                                                                              "fill_cup")
+  assert config.n_step == 5 and config.model_kernel == "cosine"  # the rest of the setting
+  assert settings.make_config("shared").agent == "roma"  # TrainConfig's default agent
+  assert settings.make_config("shared").model_kernel == "cosine"
+
+
+def test_shared_settings_differ_only_where_they_say():
+  for agent in networks.AGENTS:
+    shared = settings.setting_overrides("shared", agent)
+    assert settings.setting_overrides("shared_1000", agent) == {**shared,
+                                                                 "updates_per_collect": 1000}
+    # Only roma has an object model to set.
+    assert any(k.startswith("model_") for k in shared) == (agent == "roma")
+    settings.make_config("shared_1000", agent=agent).validate()
+  # A new dict each time: changing one does not change the setting.
+  settings.setting_overrides("shared", "gt")["learning_rate"] = 1.0
+  assert settings.setting_overrides("shared", "gt")["learning_rate"] == 1e-4
+
+
+def test_unknown_setting_names_the_valid_ones():
+  with pytest.raises(ValueError, match="'tuned'.*paper, shared, shared_1000"):
+    settings.setting_overrides("tuned", "roma")
+  with pytest.raises(ValueError, match="valid settings"):
+    settings.make_config("Shared", agent="gt")
+
+
+# 500 updates: gt and roma 8 seeds on toast_bread, 3 on the others, rodqn 3 on toast_bread;
+# 1000 updates: gt and roma 3 seeds on each task at least.
+@pytest.mark.parametrize("setting, dirs, at_least", [("shared", _SHARED_500, 31),
+                                                     ("shared_1000", _SHARED_1000, 18)])
+def test_settings_rebuild_the_committed_results_configs(setting, dirs, at_least):
+  """Every committed seed of the README's shared-setting tables ran with exactly the config
+  the setting builds (a field added since a run counts as its default, as in
+  launch.experiment), so `--setting=` reproduces them and skips them when they exist."""
+  defaults = json.loads(json.dumps(dataclasses.asdict(train.TrainConfig())))
+  paths = [p for d in dirs for p in glob.glob(os.path.join(_ROOT, d, "*", "*", "seed_*.json"))]
+  assert len(paths) >= at_least, paths
+  for path in paths:
+    saved = json.load(open(path))["config"]
+    built = settings.make_config(setting, task=saved["task"], agent=saved["agent"],
+                                 preset=saved["preset"], total_steps=saved["total_steps"])
+    assert {**defaults, **saved} == json.loads(json.dumps(dataclasses.asdict(built))), path
