@@ -6,7 +6,8 @@ usage: python results/investigation/prefix_auc.py <max env steps> <name>=<source
 
 A source is a run dir (its metrics.csv, one row per evaluation per seed, written as the
 run goes) or a results folder <results_dir>/<task>/<agent> (its seed_<k>.csv). The first
-source is the reference for "% of the reference's area". Areas are launch.aggregate's
+source is the reference for "% of the reference's area". A source may end in
+@<seed>,<seed>,... to keep only those seeds (e.g. seeds 3-4 of an 8-seed results folder). Areas are launch.aggregate's
 (trapezoid over the evaluation points, divided by the span), on the mean curve over seeds,
 over the points from 0 to <max env steps>; every source must have all of them.
 """
@@ -41,7 +42,15 @@ if not sources or any(len(s) != 2 for s in sources):
   raise SystemExit(__doc__)
 rows, reference_auc = [], None
 for name, source in sources:
+  source, _, keep = source.partition("@")
   runs = read(source)
+  if keep:
+    wanted = [int(k) for k in keep.split(",")]
+    missing = [k for k in wanted if k not in runs]
+    if missing:
+      raise SystemExit(f"{name}: seeds {missing} are not in {source} (it has {sorted(runs)})")
+    runs = {k: runs[k] for k in wanted}
+    source += f" (seeds {keep})"
   points = sorted(set.intersection(*(set(r) for r in runs.values())))
   points = [p for p in points if p <= max_steps]
   if points[-1] != max_steps:
