@@ -18,7 +18,7 @@ builds the same TrainConfigs as the README's `# §72-73` commands with all their
                the bootstrap clip, soft-capped attention logits) and at lr 1e-4 and
                eta_2 1e-3. roma adds its object-model settings (the cosine kernel, tau 0.1,
                beta 0.03: sec. 18-19 and 65); gt and rodqn have no object model.
-  shared_1000  `shared` with 1000 updates per collection instead of 500 (sec. 72-75), the
+  shared_1000  `shared` with 1000 updates per collection instead of 500 (sec. 72-76), the
                best measured so far for roma against gt.
 """
 from __future__ import annotations
