@@ -7,9 +7,10 @@ usage: python results/investigation/prefix_auc.py <max env steps> <name>=<source
 A source is a run dir (its metrics.csv, one row per evaluation per seed, written as the
 run goes) or a results folder <results_dir>/<task>/<agent> (its seed_<k>.csv). The first
 source is the reference for "% of the reference's area". A source may end in
-@<seed>,<seed>,... to keep only those seeds (e.g. seeds 3-4 of an 8-seed results folder). Areas are launch.aggregate's
-(trapezoid over the evaluation points, divided by the span), on the mean curve over seeds,
-over the points from 0 to <max env steps>; every source must have all of them.
+@<seed>,<seed>,... to keep only those seeds (e.g. seeds 3-4 of an 8-seed results folder).
+Areas are launch.aggregate's (trapezoid over the evaluation points, divided by the span),
+on the mean curve over seeds, over the points from 0 to <max env steps>; every source must
+have all of them.
 """
 import csv
 import glob

@@ -13,28 +13,43 @@ import csv, glob, os, sys
 
 
 def first(rows, column, threshold):
+  """The first env_steps (K samples) with rows[column] >= threshold, or None."""
   for row in rows:
     if row[column] not in ("", "nan") and float(row[column]) >= threshold:
-      return f"{int(row['env_steps']) // 1000}K"
-  return "-"
+      return int(row["env_steps"]) // 1000
+  return None
+
+
+def k(steps):
+  return "-" if steps is None else f"{steps}K"
 
 
 def main(dirs):
   print("| run | seed | training success | evaluation > 0 | evaluation >= 50% | "
         "evaluation >= 90% |")
   print("|---|---|---|---|---|---|")
+  summaries = []
   for d in dirs:
     paths = sorted(glob.glob(os.path.join(d, "seed_*.csv")),
                    key=lambda p: int(p.rsplit("_", 1)[1].split(".")[0]))
     if not paths:
       sys.exit(f"{d}: no seed_<k>.csv")
     name = "/".join(os.path.normpath(d).split(os.sep)[-2:])
+    spans = []
     for path in paths:
       with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-      print(f"| {name} | {rows[0]['seed']} | {first(rows, 'train_success_rate', 1e-9)} | "
-            f"{first(rows, 'success_rate', 1e-9)} | {first(rows, 'success_rate', 0.5)} | "
-            f"{first(rows, 'success_rate', 0.9)} |")
+      found, at_90 = first(rows, "train_success_rate", 1e-9), first(rows, "success_rate", 0.9)
+      if found is not None and at_90 is not None:
+        spans.append(at_90 - found)
+      print(f"| {name} | {rows[0]['seed']} | {k(found)} | "
+            f"{k(first(rows, 'success_rate', 1e-9))} | {k(first(rows, 'success_rate', 0.5))} | "
+            f"{k(at_90)} |")
+    summaries.append(f"{name}: from the first training success to 90%, mean over "
+                     f"{len(spans)} of {len(paths)} seeds: "
+                     + (f"{sum(spans) / len(spans):.0f}K" if spans else "-"))
+  print()
+  print("\n".join(summaries))
 
 
 if __name__ == "__main__":
