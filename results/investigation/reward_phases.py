@@ -11,13 +11,19 @@ Usage: python results/investigation/reward_phases.py <results/<...>/<task>/<agen
 """
 import csv, glob, os, sys
 
+from roma_jax.analysis import curves
+
+ANY = 1e-5  # "any success": above curves.THRESHOLD_TOLERANCE, below one success in any logged count
+
 
 def first(rows, column, threshold):
-  """The first env_steps (K samples) with rows[column] >= threshold, or None."""
-  for row in rows:
-    if row[column] not in ("", "nan") and float(row[column]) >= threshold:
-      return int(row["env_steps"]) // 1000
-  return None
+  """The first env_steps (K samples) where rows[column] reaches threshold (launch.aggregate's
+  test, curves.steps_to_threshold), over the rows that log the column; None if never."""
+  logged = [(int(r["env_steps"]), float(r[column])) for r in rows if r[column] not in ("", "nan")]
+  if not logged:
+    return None
+  at = curves.steps_to_threshold(*zip(*logged), threshold=threshold)
+  return None if at is None else at // 1000
 
 
 def k(steps):
@@ -39,11 +45,11 @@ def main(dirs):
     for path in paths:
       with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-      found, at_90 = first(rows, "train_success_rate", 1e-9), first(rows, "success_rate", 0.9)
+      found, at_90 = first(rows, "train_success_rate", ANY), first(rows, "success_rate", 0.9)
       if found is not None and at_90 is not None:
         spans.append(at_90 - found)
       print(f"| {name} | {rows[0]['seed']} | {k(found)} | "
-            f"{k(first(rows, 'success_rate', 1e-9))} | {k(first(rows, 'success_rate', 0.5))} | "
+            f"{k(first(rows, 'success_rate', ANY))} | {k(first(rows, 'success_rate', 0.5))} | "
             f"{k(at_90)} |")
     summaries.append(f"{name}: from the first training success to 90%, mean over "
                      f"{len(spans)} of {len(paths)} seeds: "
