@@ -62,7 +62,7 @@ for name, source in sources:
   mean = y.mean(0)
   area = curves.auc(x, mean) / (x[-1] - x[0])
   reference_auc = area if reference_auc is None else reference_auc
-  first = [next((p for p, v in zip(points, ys) if v >= 0.9), None) for ys in y]
+  first = [curves.steps_to_threshold(points, ys) for ys in y]  # launch.aggregate's test
   print(f"{name}: {len(runs)} seeds, {source}")
   print("  env steps (K)   " + " ".join(f"{p // 1000:>4d}" for p in points))
   for s, ys in zip(sorted(runs), y):
