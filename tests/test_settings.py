@@ -19,7 +19,7 @@ _SHARED_500 = ("results/tuning/gt_prioritized_is_0.4_lr_1e-4_n_step_5_eps_1m_al_
                "clip_bootstrap_eta2_1e-3_soft_cap_15",
                "results/tuning/prioritized_is_0.4_cosine_kernel_beta_0.03_lr_1e-4_n_step_5_"
                "eps_1m_al_0.5_clip_bootstrap_eta2_1e-3_soft_cap_15")
-_SHARED_1000 = tuple(d + "_updates_1000" for d in (_SHARED_500[0], _SHARED_500[2]))
+_SHARED_1000 = tuple(d + "_updates_1000" for d in _SHARED_500)
 
 
 def test_launchers_name_the_library_settings_and_agents():
@@ -62,9 +62,9 @@ def test_unknown_setting_names_the_valid_ones():
 
 
 # 500 updates: gt and roma 8 seeds on toast_bread, 3 on the others, rodqn 3 on toast_bread;
-# 1000 updates: gt and roma 3 seeds on each task at least.
+# 1000 updates: gt and roma 5 seeds on each task, rodqn 3 on toast_bread.
 @pytest.mark.parametrize("setting, dirs, at_least", [("shared", _SHARED_500, 31),
-                                                     ("shared_1000", _SHARED_1000, 18)])
+                                                     ("shared_1000", _SHARED_1000, 33)])
 def test_settings_rebuild_the_committed_results_configs(setting, dirs, at_least):
   """Every committed seed of the README's shared-setting tables ran with exactly the config
   the setting builds (a field added since a run counts as its default, as in
