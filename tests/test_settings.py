@@ -62,9 +62,10 @@ def test_unknown_setting_names_the_valid_ones():
 
 
 # 500 updates: gt and roma 8 seeds on toast_bread, 3 on the others, rodqn 3 on toast_bread;
-# 1000 updates: gt and roma 5 seeds on each task, rodqn 3 on each task.
+# 1000 updates: gt and roma 5 seeds on each transport task and 3 on toast_bread_nt, rodqn 3
+# on each transport task.
 @pytest.mark.parametrize("setting, dirs, at_least", [("shared", _SHARED_500, 31),
-                                                     ("shared_1000", _SHARED_1000, 39)])
+                                                     ("shared_1000", _SHARED_1000, 45)])
 def test_settings_rebuild_the_committed_results_configs(setting, dirs, at_least):
   """Every committed seed of the README's shared-setting tables ran with exactly the config
   the setting builds (a field added since a run counts as its default, as in
