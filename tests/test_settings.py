@@ -20,6 +20,7 @@ _SHARED_500 = ("results/tuning/gt_prioritized_is_0.4_lr_1e-4_n_step_5_eps_1m_al_
                "results/tuning/prioritized_is_0.4_cosine_kernel_beta_0.03_lr_1e-4_n_step_5_"
                "eps_1m_al_0.5_clip_bootstrap_eta2_1e-3_soft_cap_15")
 _SHARED_1000 = tuple(d + "_updates_1000" for d in _SHARED_500)
+_SHARED_2000 = tuple(d + "_updates_2000" for d in _SHARED_500)
 
 
 def test_launchers_name_the_library_settings_and_agents():
@@ -63,18 +64,23 @@ def test_unknown_setting_names_the_valid_ones():
 
 # 500 updates: gt and roma 8 seeds on toast_bread, 3 on the others, rodqn 3 on toast_bread;
 # 1000 updates: gt and roma 5 seeds on each transport task and 3 on toast_bread_nt, rodqn 3
-# on each transport task.
-@pytest.mark.parametrize("setting, dirs, at_least", [("shared", _SHARED_500, 31),
-                                                     ("shared_1000", _SHARED_1000, 45)])
-def test_settings_rebuild_the_committed_results_configs(setting, dirs, at_least):
+# on each transport task; 2000 updates (`--setting=shared_1000
+# --set=updates_per_collect=2000`): gt and roma seed 0 on cook_potato.
+@pytest.mark.parametrize("setting, dirs, overrides, at_least", [
+    ("shared", _SHARED_500, {}, 31),
+    ("shared_1000", _SHARED_1000, {}, 45),
+    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 2)])
+def test_settings_rebuild_the_committed_results_configs(setting, dirs, overrides, at_least):
   """Every committed seed of the README's shared-setting tables ran with exactly the config
-  the setting builds (a field added since a run counts as its default, as in
-  launch.experiment), so `--setting=` reproduces them and skips them when they exist."""
+  the setting (and the `--set=` overrides its commands name) builds (a field added since a
+  run counts as its default, as in launch.experiment), so the same commands reproduce them
+  and skip them when they exist."""
   defaults = json.loads(json.dumps(dataclasses.asdict(train.TrainConfig())))
   paths = [p for d in dirs for p in glob.glob(os.path.join(_ROOT, d, "*", "*", "seed_*.json"))]
   assert len(paths) >= at_least, paths
   for path in paths:
     saved = json.load(open(path))["config"]
     built = settings.make_config(setting, task=saved["task"], agent=saved["agent"],
-                                 preset=saved["preset"], total_steps=saved["total_steps"])
+                                 preset=saved["preset"], total_steps=saved["total_steps"],
+                                 **overrides)
     assert {**defaults, **saved} == json.loads(json.dumps(dataclasses.asdict(built))), path
