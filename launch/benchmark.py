@@ -39,6 +39,10 @@ Suites (one function each, registered in `SUITES`):
   targets: the fused train step of the default config against n-step targets and
     prioritized replay (TARGET_VARIANTS), timed in --train_steps_timed interleaved
     rounds; the ratio to the default is the figure. Writes <out>/targets_<preset>_<agent>.*
+  updates: the fused train step of a named setting (--setting, default shared_1000) at
+    each of --updates_per_collect (default 1000,2000), timed in interleaved rounds: the
+    ratio to the first value, one update's cost (slope), the rest of a step (intercept)
+    and a 500K-sample projection. Writes <out>/updates_<preset>_<agent>_<task>_<setting>.*
 """
 from __future__ import annotations
 
@@ -56,7 +60,7 @@ from absl import flags
 
 from launch import _machine
 
-SUITE_NAMES = ["env", "train", "targets"]
+SUITE_NAMES = ["env", "train", "targets", "updates"]
 
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("suite", "env", SUITE_NAMES, "Which benchmark suite to run.")
@@ -76,6 +80,11 @@ flags.DEFINE_enum("agent", "roma", ["roma", "rodqn", "gt"], "Agent (train suite)
 flags.DEFINE_integer("train_steps_timed", 2, "Timed calls of the default fused train step "
                      "(train suite; after one untimed call): the number of interleaved "
                      "timing rounds.")
+flags.DEFINE_enum("setting", "shared_1000", ["paper", "shared", "shared_1000"],  # settings.SETTING_NAMES
+                  "Named setting (roma_jax.settings) of the updates suite.")
+flags.DEFINE_list("updates_per_collect", ["1000", "2000"], "Updates per collection the "
+                  "updates suite times (at least two distinct values; the first is the "
+                  "ratios' reference).")
 flags.DEFINE_integer("reference_steps", 200, "Env steps of the Python-loop reference's timed "
                      "collection (train suite; split over the rounds).")
 
@@ -804,12 +813,34 @@ TARGET_VARIANTS = {  # name -> TrainConfig overrides (beyond the paper except "d
 }
 
 
+def _interleaved_rounds(configs: dict) -> tuple[dict, dict]:
+  """Compiles and warms up (one untimed call, which also fills the replay) the fused
+  train step of every TrainConfig in `configs` (name -> config), then times
+  --train_steps_timed rounds of one call each, interleaved, so a shared machine's load
+  hits every variant alike. Returns (compile seconds, per-call seconds) by name."""
+  import jax
+  from roma_jax import train
+  fns, states, compile_s = {}, {}, {}
+  for name, config in configs.items():
+    trainer = train.make_train(config)
+    state = jax.jit(trainer.init)(jax.random.key(FLAGS.seed))
+    fns[name], compile_s[name] = _compile(jax.jit(trainer.train_step, donate_argnums=0),
+                                          state)
+    states[name], _, _ = _timed_calls(fns[name], state, 1)
+    print(f"  {name}: compile {compile_s[name]:.1f}s", flush=True)
+  times = {name: [] for name in configs}
+  for _ in range(FLAGS.train_steps_timed):
+    for name in configs:
+      states[name], _, t = _timed_calls(fns[name], states[name], 1)
+      times[name] += t
+  return compile_s, times
+
+
 def suite_targets() -> dict:
   """The cost of the replay/target variants: the default fused train step against
   n-step targets and prioritized replay, same task, agent and preset, timed in
   interleaved rounds (one call of each per round) so a shared machine's load hits
   every variant alike; the figure to read is the ratio to the default."""
-  import jax
   from roma_jax import train
   _ensure_task(FLAGS.task)
   base = train.TrainConfig(task=FLAGS.task, agent=FLAGS.agent, preset=FLAGS.preset)
@@ -817,19 +848,8 @@ def suite_targets() -> dict:
   print(f"targets suite: {FLAGS.agent} on {FLAGS.task}, preset {FLAGS.preset}, "
         f"{base.samples_per_step:,} samples and {base.updates_per_collect} updates per "
         f"step; {FLAGS.train_steps_timed} interleaved rounds", flush=True)
-  fns, states, compile_s = {}, {}, {}
-  for name, overrides in TARGET_VARIANTS.items():
-    trainer = train.make_train(base.replace(**overrides))
-    state = jax.jit(trainer.init)(jax.random.key(FLAGS.seed))
-    fns[name], compile_s[name] = _compile(jax.jit(trainer.train_step, donate_argnums=0),
-                                          state)
-    states[name], _, _ = _timed_calls(fns[name], state, 1)  # warm-up, fills the replay
-    print(f"  {name}: compile {compile_s[name]:.1f}s", flush=True)
-  times = {name: [] for name in TARGET_VARIANTS}
-  for _ in range(FLAGS.train_steps_timed):
-    for name in TARGET_VARIANTS:
-      states[name], _, t = _timed_calls(fns[name], states[name], 1)
-      times[name] += t
+  compile_s, times = _interleaved_rounds(
+      {name: base.replace(**overrides) for name, overrides in TARGET_VARIANTS.items()})
   default = statistics.median(times["default"])
   rows = []
   for name in TARGET_VARIANTS:
@@ -858,10 +878,81 @@ def suite_targets() -> dict:
   return record
 
 
+def parse_updates_per_collect(raw: list[str]) -> list[int]:
+  """--updates_per_collect as ints: at least two distinct values >= 1, order kept."""
+  try:
+    values = [int(v) for v in raw]
+  except ValueError:
+    raise app.UsageError(f"--updates_per_collect must be integers, got {raw}") from None
+  if len(values) < 2 or min(values) < 1 or len(set(values)) != len(values):
+    raise app.UsageError("--updates_per_collect needs at least two distinct values >= 1, "
+                         f"got {raw}")
+  return values
+
+
+def suite_updates() -> dict:
+  """The compute cost of more updates per collection: the fused train step of one named
+  setting (--setting) at each of --updates_per_collect, same task, agent and preset,
+  timed in interleaved rounds. Reports the ratio to the first value, the cost of one
+  update from the two extreme values (slope), what is left per step (collection,
+  replay insertion, the target sync: the intercept) and the projected train-step time
+  of a 500K-sample run (evaluation and compile excluded)."""
+  from roma_jax import settings
+  _ensure_task(FLAGS.task)
+  values = parse_updates_per_collect(FLAGS.updates_per_collect)
+  configs = {f"m={m}": settings.make_config(FLAGS.setting, task=FLAGS.task,
+                                            agent=FLAGS.agent, preset=FLAGS.preset,
+                                            updates_per_collect=m) for m in values}
+  first = next(iter(configs.values()))
+  machine_info = _machine.describe()
+  print(f"updates suite: {FLAGS.agent} on {FLAGS.task}, setting {FLAGS.setting}, preset "
+        f"{FLAGS.preset}, {first.samples_per_step:,} samples per step, updates per "
+        f"collection {values}; {FLAGS.train_steps_timed} interleaved rounds", flush=True)
+  compile_s, times = _interleaved_rounds(configs)
+  medians = {name: statistics.median(t) for name, t in times.items()}
+  lo, hi = min(values), max(values)
+  per_update = (medians[f"m={hi}"] - medians[f"m={lo}"]) / (hi - lo)
+  rest = medians[f"m={lo}"] - lo * per_update
+  steps_500k = math.ceil(500_000 / first.samples_per_step)
+  base_median = medians[f"m={values[0]}"]
+  rows = [dict(variant=name, updates_per_collect=config.updates_per_collect,
+               compile_s=compile_s[name], **_best_median(times[name]),
+               samples_per_s=config.samples_per_step / medians[name],
+               ratio=medians[name] / base_median,
+               projected_500k_min=steps_500k * medians[name] / 60)
+          for name, config in configs.items()]
+  command = (f"python -m launch.benchmark --suite=updates --agent={FLAGS.agent} "
+             f"--task={FLAGS.task} --setting={FLAGS.setting} --updates_per_collect="
+             f"{','.join(map(str, values))} --train_steps_timed={FLAGS.train_steps_timed}")
+  lines = [f"# Train-step cost of updates per collection ({FLAGS.agent}, {FLAGS.task}, "
+           f"setting {FLAGS.setting}, preset {FLAGS.preset})", "",
+           "## Machine", "", _machine.markdown(machine_info), "", "## Timings", "",
+           f"`{command}`; one train step = {first.samples_per_step:,} samples + m updates; "
+           "rounds interleaved, so read the ratios. The 500K projection is "
+           f"{steps_500k} train steps at the median (no evaluation, no compile).", "",
+           f"| m | compile s | median s / step | best s / step | samples/s | median vs "
+           f"m={values[0]} | 500K samples, min |", "|---|---|---|---|---|---|---|"]
+  lines += [f"| {r['updates_per_collect']} | {r['compile_s']:.1f} | {r['median_s']:.2f} | "
+            f"{r['best_s']:.2f} | {_fmt_rate(r['samples_per_s'])} | {r['ratio']:.2f}x | "
+            f"{r['projected_500k_min']:.1f} |" for r in rows]
+  lines += ["", f"- one update (slope from m={lo} to m={hi}): {per_update * 1e3:.1f} ms",
+            f"- the rest of a step (intercept: collection, insertion, sync): {rest:.2f} s"
+            + (" (below zero: within these rounds' timing noise)" if rest < 0 else "")]
+  md = "\n".join(lines) + "\n"
+  print("\n" + md)
+  record = dict(suite="updates", task=FLAGS.task, agent=FLAGS.agent, preset=FLAGS.preset,
+                setting=FLAGS.setting, rounds=FLAGS.train_steps_timed, command=command,
+                machine=machine_info, rows=rows, per_update_s=per_update,
+                rest_per_step_s=rest)
+  _write(f"updates_{FLAGS.preset}_{FLAGS.agent}_{FLAGS.task}_{FLAGS.setting}", record, md)
+  return record
+
+
 SUITES: dict[str, Callable[[], dict]] = {
     "env": suite_env,
     "train": suite_train,
     "targets": suite_targets,
+    "updates": suite_updates,
 }
 assert sorted(SUITES) == sorted(SUITE_NAMES)
 
