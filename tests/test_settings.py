@@ -69,7 +69,7 @@ def test_unknown_setting_names_the_valid_ones():
 @pytest.mark.parametrize("setting, dirs, overrides, at_least", [
     ("shared", _SHARED_500, {}, 31),
     ("shared_1000", _SHARED_1000, {}, 45),
-    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 12)])
+    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 13)])
 def test_settings_rebuild_the_committed_results_configs(setting, dirs, overrides, at_least):
   """Every committed seed of the README's shared-setting tables ran with exactly the config
   the setting (and the `--set=` overrides its commands name) builds (a field added since a
