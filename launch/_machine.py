@@ -18,6 +18,38 @@ def _cpu_model() -> str:
   return platform.processor() or "unknown"
 
 
+_SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")
+
+
+def _cpu_id(cpuinfo: str) -> dict:
+  """Vendor, family/model/stepping and the SIMD extensions of the first CPU in /proc/cpuinfo.
+
+  The model name alone ("AMD EPYC") hides which generation a VM got; XLA's CPU code differs
+  with the vector extensions, so both speed and float rounding (hence the exact curves) can
+  differ between VMs that print the same model name.
+  """
+  fields = {}
+  for line in cpuinfo.splitlines():
+    if not line.strip():
+      break                                   # first processor only
+    key, _, value = line.partition(":")
+    fields[key.strip()] = value.strip()
+  flags = set(fields.get("flags", "").split())
+  return dict(
+      cpu_vendor=fields.get("vendor_id"),
+      cpu_family_model_stepping="/".join(
+          fields.get(k, "?") for k in ("cpu family", "model", "stepping")),
+      cpu_simd=[f for f in _SIMD_FLAGS if f in flags])
+
+
+def _cpu_id_here() -> dict:
+  try:
+    with open("/proc/cpuinfo") as f:
+      return _cpu_id(f.read())
+  except OSError:
+    return dict(cpu_vendor=None, cpu_family_model_stepping=None, cpu_simd=None)
+
+
 def _memory_gib() -> float | None:
   try:
     with open("/proc/meminfo") as f:
@@ -39,7 +71,8 @@ def _git(*args: str) -> str | None:
 
 
 def describe() -> dict:
-  """CPU, cores, memory, jax/jaxlib versions, backend, devices, date and git commit."""
+  """CPU (model, family/model/stepping, SIMD), cores, memory, jax/jaxlib versions, backend,
+  devices, date and git commit."""
   import jax
   import jaxlib
   dirty = _git("status", "--porcelain", "--untracked-files=no")
@@ -49,6 +82,7 @@ def describe() -> dict:
     usable = os.cpu_count()
   return dict(
       cpu=_cpu_model(),
+      **_cpu_id_here(),
       cpu_count=os.cpu_count(),
       cpu_usable=usable,
       memory_gib=_memory_gib(),

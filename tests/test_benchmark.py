@@ -43,3 +43,18 @@ def test_bad_updates_suite_flags_named_before_any_work(flag, message):
   assert result.returncode != 0
   assert message in result.stderr, result.stderr[-2000:]
   assert "compile" not in result.stdout  # nothing was built or timed
+
+
+def test_machine_description_names_the_cpu_generation_and_simd():
+  """Results files tell apart VMs that print the same model name ("AMD EPYC") but differ
+  in generation and vector extensions (and so in speed and float rounding)."""
+  from launch import _machine
+  cpuinfo = ("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\n"
+             "model name\t: AMD EPYC\nstepping\t: 1\nflags\t\t: fpu sse4_2 avx avx2 fma avx512f\n"
+             "\nprocessor\t: 1\nvendor_id\t: Other\ncpu family\t: 6\nflags\t\t: amx_tile\n")
+  cpu = _machine._cpu_id(cpuinfo)
+  assert cpu == dict(cpu_vendor="AuthenticAMD", cpu_family_model_stepping="26/2/1",
+                     cpu_simd=["sse4_2", "avx", "avx2", "fma", "avx512f"]), cpu
+  assert _machine._cpu_id("")["cpu_simd"] == []
+  info = _machine.describe()
+  assert {"cpu", "cpu_family_model_stepping", "cpu_simd", "cpu_usable"} <= set(info), info
