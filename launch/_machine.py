@@ -7,22 +7,14 @@ import platform
 import subprocess
 
 
-def _cpu_model() -> str:
-  try:
-    with open("/proc/cpuinfo") as f:
-      for line in f:
-        if line.startswith("model name"):
-          return line.split(":", 1)[1].strip()
-  except OSError:
-    pass
-  return platform.processor() or "unknown"
 
 
 _SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")
 
 
 def _cpu_id(cpuinfo: str) -> dict:
-  """Vendor, family/model/stepping and the SIMD extensions of the first CPU in /proc/cpuinfo.
+  """Model name, vendor, family/model/stepping and the SIMD extensions of the first CPU in
+  /proc/cpuinfo.
 
   The model name alone ("AMD EPYC") hides which generation a VM got; XLA's CPU code differs
   with the vector extensions, so both speed and float rounding (hence the exact curves) can
@@ -36,6 +28,7 @@ def _cpu_id(cpuinfo: str) -> dict:
     fields[key.strip()] = value.strip()
   flags = set(fields.get("flags", "").split())
   return dict(
+      cpu=fields.get("model name") or platform.processor() or "unknown",
       cpu_vendor=fields.get("vendor_id"),
       cpu_family_model_stepping="/".join(
           fields.get(k, "?") for k in ("cpu family", "model", "stepping")),
@@ -47,7 +40,8 @@ def _cpu_id_here() -> dict:
     with open("/proc/cpuinfo") as f:
       return _cpu_id(f.read())
   except OSError:
-    return dict(cpu_vendor=None, cpu_family_model_stepping=None, cpu_simd=None)
+    return dict(cpu=platform.processor() or "unknown", cpu_vendor=None,
+                cpu_family_model_stepping=None, cpu_simd=None)
 
 
 def _memory_gib() -> float | None:
@@ -81,7 +75,6 @@ def describe() -> dict:
   except AttributeError:
     usable = os.cpu_count()
   return dict(
-      cpu=_cpu_model(),
       **_cpu_id_here(),
       cpu_count=os.cpu_count(),
       cpu_usable=usable,

@@ -53,7 +53,7 @@ def test_machine_description_names_the_cpu_generation_and_simd():
              "model name\t: AMD EPYC\nstepping\t: 1\nflags\t\t: fpu sse4_2 avx avx2 fma avx512f\n"
              "\nprocessor\t: 1\nvendor_id\t: Other\ncpu family\t: 6\nflags\t\t: amx_tile\n")
   cpu = _machine._cpu_id(cpuinfo)
-  assert cpu == dict(cpu_vendor="AuthenticAMD", cpu_family_model_stepping="26/2/1",
+  assert cpu == dict(cpu="AMD EPYC", cpu_vendor="AuthenticAMD", cpu_family_model_stepping="26/2/1",
                      cpu_simd=["sse4_2", "avx", "avx2", "fma", "avx512f"]), cpu
   assert _machine._cpu_id("")["cpu_simd"] == []
   info = _machine.describe()
