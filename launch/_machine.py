@@ -7,8 +7,6 @@ import platform
 import subprocess
 
 
-
-
 _SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")
 
 
