@@ -280,7 +280,8 @@ def test_aggregate_draws_the_other_folders_reference(synthetic_results, tmp_path
   assert not any(l and l.startswith("gt") for l in labels)
   labels.clear()
   _run_aggregate(results_dir=str(tuning), reference_dir=str(synthetic_results))
-  assert f"gt from {synthetic_results} (3 seeds)" in labels
+  # The folder is named in summary.md; a path in the legend would crowd out the panels.
+  assert "gt from --reference_dir (3 seeds)" in labels
   assert "roma (3 seeds)" in labels
   from launch import aggregate
   ref = aggregate.reference_curve(str(synthetic_results), "toast_bread", "gt", 0.9)
