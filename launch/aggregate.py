@@ -206,7 +206,7 @@ def plot_task(path: str, task: str, stats: list[AgentStats], threshold: float,
     import matplotlib
     matplotlib.use("Agg")  # files only, no display
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import FuncFormatter
+    from matplotlib.ticker import EngFormatter
   except ImportError:
     return False
   fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
@@ -227,8 +227,8 @@ def plot_task(path: str, task: str, stats: list[AgentStats], threshold: float,
     ax.axhline(threshold, color="grey", lw=0.8, ls="--")
     ax.set_title(f"{task}: {title}")
     ax.set_xlabel("environment steps")
-    # 100K, not 100000: six-digit tick labels run into each other at this width
-    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}K" if v else "0"))
+    # 100k, not 100000: six-digit tick labels run into each other at this width
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
     ax.grid(alpha=0.3)
   axes[0].set_ylabel("success rate")
   axes[0].set_ylim(-0.02, 1.02)
