@@ -65,12 +65,12 @@ def test_unknown_setting_names_the_valid_ones():
 # 500 updates: gt and roma 8 seeds on toast_bread, 3 on the others, rodqn 3 on toast_bread;
 # 1000 updates: gt and roma 5 seeds on each transport task and 3 on toast_bread_nt, rodqn 3
 # on each transport task; 2000 updates (`--setting=shared_1000
-# --set=updates_per_collect=2000`): gt and roma seeds 0-4 on each transport task and seed 0
-# on toast_bread_nt; rodqn seeds 0-2 on toast_bread and fill_cup, 0-1 on cook_potato.
+# --set=updates_per_collect=2000`): gt and roma seeds 0-4 on each transport task and seeds
+# 0-1 on toast_bread_nt; rodqn seeds 0-2 on toast_bread and fill_cup, 0-1 on cook_potato.
 @pytest.mark.parametrize("setting, dirs, overrides, at_least", [
     ("shared", _SHARED_500, {}, 31),
     ("shared_1000", _SHARED_1000, {}, 45),
-    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 40)])
+    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 42)])
 def test_settings_rebuild_the_committed_results_configs(setting, dirs, overrides, at_least):
   """Every committed seed of the README's shared-setting tables ran with exactly the config
   the setting (and the `--set=` overrides its commands name) builds (a field added since a
