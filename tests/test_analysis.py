@@ -289,3 +289,37 @@ def test_aggregate_draws_the_other_folders_reference(synthetic_results, tmp_path
   np.testing.assert_allclose(ref.mean, np.mean(gt_curves, axis=0))
   assert ref.pct_ref == pytest.approx(100.0)
   assert aggregate.reference_curve(str(tuning), "toast_bread", "gt", 0.9) is None
+
+
+def _write_seed_curve(folder, seed, success):
+  os.makedirs(folder, exist_ok=True)
+  with open(os.path.join(folder, f"seed_{seed}.csv"), "w", newline="") as f:
+    writer = csv.writer(f)
+    writer.writerow(["env_steps", "success_rate", "return"])
+    for step, rate in zip((0, 100, 200), success):
+      writer.writerow([step, rate, 0.0])
+
+
+def test_paired_seeds_script_differences_per_seed(tmp_path):
+  """results/investigation/paired_seeds.py (learning.md sec. 105): per-seed shares of the
+  reference's area and their paired differences, on curves with known areas."""
+  import subprocess
+  import sys
+  script = os.path.join(os.path.dirname(__file__), os.pardir, "results", "investigation",
+                        "paired_seeds.py")
+  gt, a, b = (str(tmp_path / name) for name in ("gt", "roma", "rodqn"))
+  for seed in (0, 1):
+    _write_seed_curve(gt, seed, (0.0, 1.0, 1.0))                        # area 0.75
+  _write_seed_curve(a, 0, (0.0, 0.5, 1.0))                            # 0.5: 66.7% of gt
+  _write_seed_curve(b, 0, (0.0, 0.0, 1.0))                            # 0.25: 33.3%
+  _write_seed_curve(a, 1, (0.0, 0.0, 1.0))
+  _write_seed_curve(b, 1, (0.0, 0.5, 1.0))
+  out = subprocess.run([sys.executable, script, "200", "0,1", gt, a, b], capture_output=True,
+                       text=True, check=True).stdout
+  assert "| 0 | 66.7% | 33.3% | +33.3 |" in out
+  assert "| 1 | 33.3% | 66.7% | -33.3 |" in out
+  assert "A: roma, B: rodqn" in out
+  assert "over 2 seed pairs: mean +0.0 points, sd 47.1, se 33.3, A ahead on 1 of 2" in out
+  missing = subprocess.run([sys.executable, script, "200", "0,2", gt, a, b], capture_output=True,
+                           text=True)
+  assert missing.returncode != 0 and "seed 2 is not in" in missing.stderr
