@@ -11,9 +11,9 @@ the evaluation points, divided by the span), their difference A - B in points, a
 mean, the standard deviation (ddof=1) and the standard error of those differences over all
 seeds of all the triples given.
 """
-import csv
 import glob
 import os
+import re
 import sys
 
 import numpy as np
@@ -22,21 +22,23 @@ from roma_jax.analysis import curves
 
 
 def read_seed_curves(folder):
-  """{seed: {env_steps: success_rate}} from a results folder's seed_<k>.csv."""
-  paths = sorted(glob.glob(os.path.join(folder, "seed_*.csv")))
-  if not paths:
-    raise SystemExit(f"{folder}: no seed_<k>.csv")
-  return {int(os.path.basename(path)[5:-4]): {int(row["env_steps"]): float(row["success_rate"])
-                                              for row in csv.DictReader(open(path))}
-          for path in paths}
+  """{seed: (env_steps, success)} of a results folder <results_dir>/<task>/<agent>, read by
+  launch.aggregate's reader (which checks that every seed has the same evaluation points)."""
+  task_dir, agent = os.path.split(os.path.normpath(folder))
+  results_dir, task = os.path.split(task_dir)
+  env_steps, success, _ = curves.load_runs(results_dir, task, agent)
+  seeds = sorted(int(m.group(1)) for m in (
+      re.fullmatch(r"seed_(\d+)\.csv", os.path.basename(p))
+      for p in glob.glob(os.path.join(folder, "seed_*.csv"))) if m)   # load_runs' order
+  return {seed: (env_steps, s) for seed, s in zip(seeds, success)}
 
 
 def seed_area(curve, max_steps):
-  points = [p for p in sorted(curve) if p <= max_steps]
-  if points[-1] != max_steps:
-    raise SystemExit(f"evaluations only to {points[-1]:,} (< {max_steps:,})")
-  x = np.asarray(points, np.float64)
-  y = np.asarray([curve[p] for p in points])
+  env_steps, success = curve
+  keep = env_steps <= max_steps
+  x, y = env_steps[keep].astype(np.float64), success[keep]
+  if x[-1] != max_steps:
+    raise SystemExit(f"evaluations only to {int(x[-1]):,} (< {max_steps:,})")
   return curves.auc(x, y) / (x[-1] - x[0])
 
 
