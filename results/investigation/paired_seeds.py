@@ -11,9 +11,7 @@ the evaluation points, divided by the span), their difference A - B in points, a
 mean, the standard deviation (ddof=1) and the standard error of those differences over all
 seeds of all the triples given.
 """
-import glob
 import os
-import re
 import sys
 
 import numpy as np
@@ -27,9 +25,7 @@ def read_seed_curves(folder):
   task_dir, agent = os.path.split(os.path.normpath(folder))
   results_dir, task = os.path.split(task_dir)
   env_steps, success, _ = curves.load_runs(results_dir, task, agent)
-  seeds = sorted(int(m.group(1)) for m in (
-      re.fullmatch(r"seed_(\d+)\.csv", os.path.basename(p))
-      for p in glob.glob(os.path.join(folder, "seed_*.csv"))) if m)   # load_runs' order
+  seeds = [seed for seed, _ in curves.seed_files(folder)]                # load_runs' order
   return {seed: (env_steps, s) for seed, s in zip(seeds, success)}
 
 

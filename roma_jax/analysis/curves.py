@@ -17,6 +17,16 @@ import re
 import numpy as np
 
 
+def seed_files(folder: str) -> list[tuple[int, str]]:
+  """[(seed, path)] of the seed_<k>.csv files in folder, by increasing seed (load_runs' order)."""
+  files = []
+  for path in glob.glob(os.path.join(folder, "seed_*.csv")):
+    m = re.fullmatch(r"seed_(\d+)\.csv", os.path.basename(path))
+    if m:
+      files.append((int(m.group(1)), path))
+  return sorted(files)
+
+
 def load_runs(results_dir: str, task: str, agent: str):
   """Reads <results_dir>/<task>/<agent>/seed_<k>.csv (as written by launch.experiment).
 
@@ -25,14 +35,9 @@ def load_runs(results_dir: str, task: str, agent: str):
   at different env_steps.
   """
   folder = os.path.join(results_dir, task, agent)
-  files = []
-  for path in glob.glob(os.path.join(folder, "seed_*.csv")):
-    m = re.fullmatch(r"seed_(\d+)\.csv", os.path.basename(path))
-    if m:
-      files.append((int(m.group(1)), path))
+  files = seed_files(folder)
   if not files:
     raise FileNotFoundError(f"no seed_<k>.csv files in {folder}")
-  files.sort()
   steps, success, returns = [], [], []
   for _, path in files:
     with open(path, newline="") as f:
