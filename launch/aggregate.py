@@ -3,8 +3,11 @@
     python -m launch.aggregate                                   # every task in results/
     python -m launch.aggregate --results_dir=results/lr_sweep --tasks=fill_cup
     python -m launch.aggregate --results_dir=results/tuning/x --reference_dir=results
+    python -m launch.aggregate --results_dir=results/compare \
+        --agent_dirs=gt=results/tuning/a,roma=results/tuning/b   # agents from several sweeps
 
-Reads <results_dir>/<task>/<agent>/seed_<k>.csv and writes
+Reads <results_dir>/<task>/<agent>/seed_<k>.csv (an agent named in --agent_dirs from
+<its dir>/<task>/<agent>/ instead) and writes
   <results_dir>/<task>/summary.md   agent, seeds, final success mean +- SE, final IQM [95%
                                     bootstrap CI], AUC, % of the reference agent's AUC,
                                     steps to --threshold (mean curve), seeds reaching it;
@@ -36,6 +39,12 @@ flags.DEFINE_string("reference_dir", "", "Where the reference agent's runs are r
                     "(default: --results_dir). A tuning sweep without gt runs of its own, e.g. "
                     "--results_dir=results/tuning/x --reference_dir=results, is then compared "
                     "with the default config's gt.")
+flags.DEFINE_list("agent_dirs", [], "Comma-separated agent=folder pairs: that agent's runs are "
+                  "read from <folder>/<task>/<agent>/ instead of --results_dir, so one table "
+                  "and one plot per task can show agents from different sweeps, e.g. "
+                  "--results_dir=results/compare --agent_dirs=gt=results/tuning/a,"
+                  "roma=results/tuning/b. --results_dir is still where the tables and plots "
+                  "are written, and needs no runs of its own.")
 flags.DEFINE_float("threshold", 0.9, "Success rate for 'steps to threshold'.")
 
 _ORDER = ("gt", "roma", "rodqn")  # table order after the reference; others alphabetically
@@ -65,10 +74,47 @@ def _agents_in(task_dir: str) -> list[str]:
   return list(dict.fromkeys(found))
 
 
-def discover_tasks(results_dir: str) -> list[str]:
-  """Task folders that hold at least one <agent>/seed_<k>.csv."""
-  return sorted({os.path.basename(os.path.dirname(os.path.dirname(p)))
-                 for p in glob.glob(os.path.join(results_dir, "*", "*", "seed_*.csv"))})
+def discover_tasks(results_dir: str, agent_dirs: dict[str, str] | None = None) -> list[str]:
+  """Task folders that hold at least one <agent>/seed_<k>.csv: in results_dir (agents
+  named in agent_dirs aside), or, for each agent in agent_dirs, in its folder."""
+  agent_dirs = agent_dirs or {}
+  found = {(os.path.basename(os.path.dirname(os.path.dirname(p))),
+            os.path.basename(os.path.dirname(p)))
+           for p in glob.glob(os.path.join(results_dir, "*", "*", "seed_*.csv"))}
+  tasks = {task for task, agent in found if agent not in agent_dirs}
+  for agent, folder in agent_dirs.items():
+    tasks |= {os.path.basename(os.path.dirname(os.path.dirname(p)))
+              for p in glob.glob(os.path.join(folder, "*", agent, "seed_*.csv"))}
+  return sorted(tasks)
+
+
+def parse_agent_dirs(pairs: list[str]) -> dict[str, str]:
+  """{agent: folder} from ["agent=folder", ...]; ValueError naming the bad pair."""
+  out = {}
+  for pair in pairs:
+    agent, sep, folder = pair.partition("=")
+    agent, folder = agent.strip(), folder.strip()
+    if not sep or not agent or not folder:
+      raise ValueError(f"--agent_dirs: {pair!r} is not agent=folder "
+                       "(e.g. roma=results/tuning/x)")
+    if agent in out:
+      raise ValueError(f"--agent_dirs names {agent} twice ({out[agent]} and {folder})")
+    if not os.path.isdir(folder):
+      raise ValueError(f"--agent_dirs: {agent}'s folder {folder} is not a directory")
+    out[agent] = folder
+  return out
+
+
+def agent_sources(results_dir: str, task: str,
+                  agent_dirs: dict[str, str] | None = None) -> dict[str, str]:
+  """{agent: the results folder its runs of `task` are read from}."""
+  agent_dirs = agent_dirs or {}
+  sources = {a: results_dir for a in _agents_in(os.path.join(results_dir, task))
+             if a not in agent_dirs}
+  for agent, folder in agent_dirs.items():
+    if agent in _agents_in(os.path.join(folder, task)):
+      sources[agent] = folder
+  return sources
 
 
 def _ordered(agents: list[str], reference: str) -> list[str]:
@@ -77,13 +123,15 @@ def _ordered(agents: list[str], reference: str) -> list[str]:
 
 
 def task_stats(results_dir: str, task: str, reference: str, threshold: float,
-               reference_dir: str | None = None):
+               reference_dir: str | None = None, agent_dirs: dict[str, str] | None = None):
   """(AgentStats of every agent in results_dir/task, the reference's AgentStats when read
   from reference_dir or None). The reference agent's runs are read from reference_dir
-  when given (None: results_dir), and none there means no reference."""
+  when given (None: results_dir), and none there means no reference. An agent named in
+  agent_dirs is read from its folder there instead of results_dir."""
   from roma_jax.analysis import curves as C
-  agents = _ordered(_agents_in(os.path.join(results_dir, task)), reference)
-  loaded = {a: C.load_runs(results_dir, task, a) for a in agents}
+  sources = agent_sources(results_dir, task, agent_dirs)
+  agents = _ordered(list(sources), reference)
+  loaded = {a: C.load_runs(sources[a], task, a) for a in agents}
   outside = None
   if reference_dir is None:
     ref = loaded.get(reference)
@@ -158,7 +206,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def _notes(stats: list[AgentStats], reference: str, threshold: float,
-           reference_from: str = "") -> str:
+           reference_from: str = "", read_from: str = "") -> str:
   t = f"{100 * threshold:g}%"
   points = {(len(s.env_steps), int(s.env_steps[0]), int(s.env_steps[-1])) for s in stats}
   lines = [
@@ -176,6 +224,8 @@ def _notes(stats: list[AgentStats], reference: str, threshold: float,
   if reference_from:
     lines.append(f"- the {reference} runs that % of {reference} AUC compares with: "
                  f"{reference_from}.")
+  if read_from:
+    lines.append(f"- runs read from (--agent_dirs): {read_from}.")
   if len(points) == 1:
     n, lo, hi = next(iter(points))
     lines.append(f"- every agent was evaluated at the same {n} points, {lo:,} to {hi:,} "
@@ -251,20 +301,34 @@ def main(argv):
     raise app.UsageError(f"--reference_dir={reference_dir} is not a directory")
   if reference_dir is not None and os.path.abspath(reference_dir) == os.path.abspath(results_dir):
     reference_dir = None  # the same folder: nothing to read from elsewhere
-  found = discover_tasks(results_dir)
+  try:
+    agent_dirs = parse_agent_dirs(FLAGS.agent_dirs)
+  except ValueError as e:
+    raise app.UsageError(str(e))
+  if reference in agent_dirs and reference_dir is not None:
+    raise app.UsageError(f"--reference_dir and --agent_dirs both say where {reference} is "
+                         f"read from ({reference_dir}, {agent_dirs[reference]}): give one")
+  if agent_dirs:
+    os.makedirs(results_dir, exist_ok=True)  # the output folder may hold no runs
+  where = results_dir + "".join(f", {a} from {d}" for a, d in agent_dirs.items())
+  found = discover_tasks(results_dir, agent_dirs)
   tasks = list(dict.fromkeys(FLAGS.tasks)) or found
   if not tasks:
-    raise app.UsageError(f"no runs in {results_dir} (expected <task>/<agent>/seed_<k>.csv)")
+    raise app.UsageError(f"no runs in {where} (expected <task>/<agent>/seed_<k>.csv)")
   missing = [t for t in tasks if t not in found]
   if missing:
-    raise app.UsageError(f"--tasks: no runs for {', '.join(missing)} in {results_dir}; "
+    raise app.UsageError(f"--tasks: no runs for {', '.join(missing)} in {where}; "
                          f"tasks with runs: {', '.join(found) or 'none'}")
+  command = f"python -m launch.aggregate --results_dir={results_dir}"
+  other_folders = ((f" --reference_dir={reference_dir}" if reference_dir else "")
+                   + (" --agent_dirs=" + ",".join(f"{a}={d}" for a, d in agent_dirs.items())
+                      if agent_dirs else ""))
   header = _header(reference, threshold)
   all_rows, warned = [], False
   for task in found:  # the overall table covers every task, so --tasks=X drops none
     try:
       stats, outside_reference = task_stats(results_dir, task, reference, threshold,
-                                            reference_dir)
+                                            reference_dir, agent_dirs)
     except (ValueError, FileNotFoundError) as e:
       sys.exit(f"launch.aggregate: {e}")
     rows = [_row(s) for s in stats]
@@ -274,9 +338,15 @@ def main(argv):
       ref_folder = os.path.join(reference_dir, task, reference)
       reference_from = (f"`{ref_folder}/` ({len(glob.glob(os.path.join(ref_folder, 'seed_*.csv')))}"
                         " seeds)" if os.path.isdir(ref_folder) else f"none in `{ref_folder}/`")
+    read_from = ""
+    if agent_dirs:
+      sources = agent_sources(results_dir, task, agent_dirs)
+      read_from = "; ".join(
+          f"{s.agent} `{os.path.join(sources[s.agent], task, s.agent)}/`" for s in stats)
     if task not in tasks:
       continue
     task_dir = os.path.join(results_dir, task)
+    os.makedirs(task_dir, exist_ok=True)
     if reference in [s.agent for s in stats]:
       outside_reference = None  # the folder's own reference curve is drawn already
     plotted = plot_task(os.path.join(task_dir, "curves.png"), task, stats, threshold,
@@ -288,9 +358,9 @@ def main(argv):
     md = [f"# {task}", "",
           f"Success rate over seeds from `{task}/<agent>/seed_<k>.csv` (launch.experiment; "
           "each run's config, command and machine are in seed_<k>.json); regenerate with "
-          f"`python -m launch.aggregate --results_dir={results_dir} --tasks={task}"
-          + (f" --reference_dir={reference_dir}" if reference_dir else "") + "`.", "",
-          _table(header, rows), "", _notes(stats, reference, threshold, reference_from)]
+          f"`{command} --tasks={task}{other_folders}`.", "",
+          _table(header, rows), "",
+          _notes(stats, reference, threshold, reference_from, read_from)]
     if plotted:
       md += ["", "![learning curves](curves.png)"]
     _write(os.path.join(task_dir, "summary.md"), "\n".join(md) + "\n")
@@ -298,8 +368,7 @@ def main(argv):
           + (" and curves.png" if plotted else ""))
   md = ["# Summary", "",
         f"One row per task and agent; details, notes and curves in `<task>/summary.md`. "
-        f"Regenerate with `python -m launch.aggregate --results_dir={results_dir}"
-        + (f" --reference_dir={reference_dir}" if reference_dir else "") + "`. "
+        f"Regenerate with `{command}{other_folders}`. "
         f"% of {reference} AUC compares both agents over the evaluation points they share "
         "(same x range).", "", _table(["task"] + header, all_rows)]
   _write(os.path.join(results_dir, "summary.md"), "\n".join(md) + "\n")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -233,6 +234,49 @@ def test_aggregate_takes_the_reference_from_another_dir(synthetic_results, tmp_p
   from absl import app
   with pytest.raises(app.UsageError, match="is not a directory"):
     _run_aggregate(results_dir=str(tuning), reference_dir=str(tmp_path / "nowhere"))
+
+
+def test_aggregate_reads_agents_from_other_folders(synthetic_results, tmp_path):
+  # gt, roma and rodqn from three sweeps, written to a fourth folder without runs.
+  sweeps = {a: tmp_path / f"sweep_{a}" for a in ("gt", "roma", "rodqn")}
+  for agent, folder in sweeps.items():
+    shutil.copytree(synthetic_results / "toast_bread" / agent, folder / "toast_bread" / agent)
+  # roma's sweep has a gt of its own that never succeeds: --agent_dirs=gt=... wins.
+  for seed in range(3):
+    _write_seed(str(sweeps["roma"] / "toast_bread" / "gt" / f"seed_{seed}.csv"), _STEPS,
+                [0] * 5)
+  out = tmp_path / "compare"
+  pairs = [f"{a}={f}" for a, f in sweeps.items()]
+  _run_aggregate(results_dir=str(out), agent_dirs=pairs)
+  rows = _table_rows(out / "toast_bread" / "summary.md")
+  assert list(rows) == ["gt", "roma", "rodqn"]
+  assert rows["gt"][4:] == ["0.750", "100.0%", "200", "3/3"]
+  assert rows["roma"][4:] == ["0.500", "66.7%", "400", "3/3"]  # as from one folder
+  assert rows["rodqn"][4:] == ["0.250", "50.0%", "never", "0/3"]
+  text = (out / "toast_bread" / "summary.md").read_text()
+  assert f"roma `{sweeps['roma']}/toast_bread/roma/`" in text
+  assert f"--agent_dirs={','.join(pairs)}" in text
+  assert set(_table_rows(out / "summary.md")) == {("toast_bread", a) for a in sweeps}
+  assert not (out / "fill_cup").exists()  # no agent has fill_cup runs in its folder
+  # A roma from elsewhere, always successful (AUC 400 against gt's 300), replaces the
+  # folder's own roma beside the folder's own gt.
+  for seed in range(3):
+    _write_seed(str(tmp_path / "always" / "toast_bread" / "roma" / f"seed_{seed}.csv"),
+                _STEPS, [1] * 5)
+  _run_aggregate(results_dir=str(synthetic_results),
+                 agent_dirs=[f"roma={tmp_path / 'always'}"])
+  rows = _table_rows(synthetic_results / "toast_bread" / "summary.md")
+  assert rows["gt"][5] == "100.0%" and rows["roma"][4:6] == ["1.000", "133.3%"]
+  assert "fill_cup" in {t for t, _ in _table_rows(synthetic_results / "summary.md")}
+  from absl import app
+  for bad, message in [(["roma"], "is not agent=folder"),
+                       ([f"roma={sweeps['roma']}", f"roma={sweeps['gt']}"], "roma twice"),
+                       ([f"roma={tmp_path / 'nowhere'}"], "is not a directory")]:
+    with pytest.raises(app.UsageError, match=message):
+      _run_aggregate(results_dir=str(out), agent_dirs=bad)
+  with pytest.raises(app.UsageError, match="give one"):
+    _run_aggregate(results_dir=str(out), agent_dirs=[f"gt={sweeps['gt']}"],
+                   reference_dir=str(synthetic_results))
 
 
 def test_aggregate_plots_curves(synthetic_results):
