@@ -66,11 +66,11 @@ def test_unknown_setting_names_the_valid_ones():
 # 1000 updates: gt and roma 5 seeds on each transport task and 3 on toast_bread_nt, rodqn 3
 # on each transport task; 2000 updates (`--setting=shared_1000
 # --set=updates_per_collect=2000`): gt and roma seeds 0-4 on each transport task and seeds
-# 0-2 on toast_bread_nt; rodqn seeds 0-2 on each transport task and 0-1 on toast_bread_nt.
+# 0-2 on toast_bread_nt; rodqn seeds 0-2 on each transport task and on toast_bread_nt.
 @pytest.mark.parametrize("setting, dirs, overrides, at_least", [
     ("shared", _SHARED_500, {}, 31),
     ("shared_1000", _SHARED_1000, {}, 45),
-    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 47)])
+    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 48)])
 def test_settings_rebuild_the_committed_results_configs(setting, dirs, overrides, at_least):
   """Every committed seed of the README's shared-setting tables ran with exactly the config
   the setting (and the `--set=` overrides its commands name) builds (a field added since a
