@@ -82,7 +82,7 @@ flags.DEFINE_integer("train_steps_timed", 2, "Timed calls of the default fused t
                      "timing rounds.")
 # The values are roma_jax.settings.SETTING_NAMES (tests/test_benchmark.py checks it), listed
 # here so that flag parsing does not import jax.
-flags.DEFINE_enum("setting", "shared_1000", ["paper", "shared", "shared_1000"],
+flags.DEFINE_enum("setting", "shared_1000", ["paper", "shared", "shared_1000", "shared_2000"],
                   "Named setting (roma_jax.settings) of the updates suite.")
 flags.DEFINE_list("updates_per_collect", ["1000", "2000"], "Updates per collection the "
                   "updates suite times (at least two distinct values; the first is the "

@@ -51,8 +51,9 @@ flags.DEFINE_string("results_dir", "results", "Per-seed CSV and JSON files (to c
 flags.DEFINE_string("runs_dir", "runs/experiment", "Checkpoints and raw logs of the runs.")
 flags.DEFINE_enum("setting", "paper", SETTINGS, "Named "
                   "hyperparameters (roma_jax.settings) that --set overrides: paper (TrainConfig's "
-                  "defaults), shared (one DQN setting for every agent, README) or shared_1000 "
-                  "(the same with 1000 updates per collection).")
+                  "defaults), shared (one DQN setting for every agent, README), shared_1000 or "
+                  "shared_2000 (the same with 1000 or 2000 updates per collection; "
+                  "shared_2000 is the README's current setting).")
 flags.DEFINE_multi_string("set", [], "key=value TrainConfig override for every run, e.g. "
                           "--set=learning_rate=1e-4 --set=model_clip=none (repeatable), "
                           "applied over --setting's values.")

@@ -22,7 +22,7 @@ import time
 from typing import Callable, Sequence
 
 AGENTS = ("roma", "rodqn", "gt")  # == roma_jax.agent.networks.AGENTS (no jax import here)
-SETTINGS = ("paper", "shared", "shared_1000")  # == roma_jax.settings.SETTING_NAMES
+SETTINGS = ("paper", "shared", "shared_1000", "shared_2000")  # == roma_jax.settings.SETTING_NAMES
 # grad_norm: the mean global gradient norm before the clip over the last collection's
 # updates (compare it with max_grad_norm). intrinsic_reward: the mean curiosity bonus
 # per replayed sample over those updates (TrainConfig.curiosity_scale; NaN when it is off).

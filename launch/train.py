@@ -25,8 +25,9 @@ flags.DEFINE_enum("agent", "roma", _AGENTS, "Agent: ROMA, Relational Object-DQN,
 flags.DEFINE_enum("preset", "cpu", ["cpu", "paper"], "Environment and network sizes.")
 flags.DEFINE_enum("setting", "paper", _SETTINGS, "Named hyperparameters (roma_jax.settings) "
                   "that the flags below override: paper (TrainConfig's defaults), shared (one "
-                  "DQN setting for every agent, README) or shared_1000 (the same with 1000 "
-                  "updates per collection).")
+                  "DQN setting for every agent, README), shared_1000 or shared_2000 (the same "
+                  "with 1000 or 2000 updates per collection; shared_2000 is the README's "
+                  "current setting).")
 flags.DEFINE_integer("seed", 0, "First seed; seeds are seed .. seed+num_seeds-1.")
 flags.DEFINE_integer("num_seeds", 1, "Independent seeds trained together (vmapped).")
 flags.DEFINE_integer("total_steps", 500_000, "Environment samples per seed.")

@@ -18,8 +18,10 @@ builds the same TrainConfigs as the README's `# §72-73` commands with all their
                the bootstrap clip, soft-capped attention logits) and at lr 1e-4 and
                eta_2 1e-3. roma adds its object-model settings (the cosine kernel, tau 0.1,
                beta 0.03: sec. 18-19 and 65); gt and rodqn have no object model.
-  shared_1000  `shared` with 1000 updates per collection instead of 500 (sec. 72-76), the
-               best measured so far for roma against gt.
+  shared_1000  `shared` with 1000 updates per collection instead of 500 (sec. 72-76).
+  shared_2000  `shared` with 2000 updates per collection (sec. 81-109): the README's current
+               setting, where gt and roma meet issue 4's targets. Its runs were launched as
+               `--setting=shared_1000 --set=updates_per_collect=2000`, the same TrainConfig.
 """
 from __future__ import annotations
 
@@ -34,9 +36,10 @@ _SHARED_DQN = dict(
 _ROMA_OBJECT_MODEL = dict(model_kernel="cosine", model_tau=0.1, model_beta=0.03)
 
 _DQN = {"paper": {}, "shared": _SHARED_DQN,
-        "shared_1000": {**_SHARED_DQN, "updates_per_collect": 1000}}
+        "shared_1000": {**_SHARED_DQN, "updates_per_collect": 1000},
+        "shared_2000": {**_SHARED_DQN, "updates_per_collect": 2000}}
 _OBJECT_MODEL = {"paper": {}, "shared": _ROMA_OBJECT_MODEL,
-                 "shared_1000": _ROMA_OBJECT_MODEL}
+                 "shared_1000": _ROMA_OBJECT_MODEL, "shared_2000": _ROMA_OBJECT_MODEL}
 SETTING_NAMES = tuple(_DQN)
 
 

@@ -214,5 +214,5 @@ def test_setting_flag_finds_the_committed_runs_and_set_overrides_it(tmp_path):
   assert out.returncode != 0 and "n_step: saved 5, requested 1" in out.stderr
   out = _plan_committed(tmp_path, "--setting=tuned")
   assert out.returncode != 0 and "--setting=tuned" in out.stderr
-  assert "<paper|shared|shared_1000>" in out.stderr
+  assert "<paper|shared|shared_1000|shared_2000>" in out.stderr
   assert not os.path.exists(tmp_path / "runs")

@@ -47,16 +47,19 @@ def test_shared_settings_differ_only_where_they_say():
     shared = settings.setting_overrides("shared", agent)
     assert settings.setting_overrides("shared_1000", agent) == {**shared,
                                                                  "updates_per_collect": 1000}
+    assert settings.setting_overrides("shared_2000", agent) == {**shared,
+                                                                 "updates_per_collect": 2000}
     # Only roma has an object model to set.
     assert any(k.startswith("model_") for k in shared) == (agent == "roma")
     settings.make_config("shared_1000", agent=agent).validate()
+    settings.make_config("shared_2000", agent=agent).validate()
   # A new dict each time: changing one does not change the setting.
   settings.setting_overrides("shared", "gt")["learning_rate"] = 1.0
   assert settings.setting_overrides("shared", "gt")["learning_rate"] == 1e-4
 
 
 def test_unknown_setting_names_the_valid_ones():
-  with pytest.raises(ValueError, match="'tuned'.*paper, shared, shared_1000"):
+  with pytest.raises(ValueError, match="'tuned'.*paper, shared, shared_1000, shared_2000"):
     settings.setting_overrides("tuned", "roma")
   with pytest.raises(ValueError, match="valid settings"):
     settings.make_config("Shared", agent="gt")
@@ -64,13 +67,15 @@ def test_unknown_setting_names_the_valid_ones():
 
 # 500 updates: gt and roma 8 seeds on toast_bread, 3 on the others, rodqn 3 on toast_bread;
 # 1000 updates: gt and roma 5 seeds on each transport task and 3 on toast_bread_nt, rodqn 3
-# on each transport task; 2000 updates (`--setting=shared_1000
-# --set=updates_per_collect=2000`): gt and roma seeds 0-4 on each transport task and seeds
-# 0-2 on toast_bread_nt; rodqn seeds 0-2 on each transport task and on toast_bread_nt.
+# on each transport task; 2000 updates (`--setting=shared_1000 --set=updates_per_collect=2000`,
+# as they were launched, or `--setting=shared_2000`): gt and roma seeds 0-4 on each transport
+# task and seeds 0-2 on toast_bread_nt; rodqn seeds 0-2 on each transport task and on
+# toast_bread_nt.
 @pytest.mark.parametrize("setting, dirs, overrides, at_least", [
     ("shared", _SHARED_500, {}, 31),
     ("shared_1000", _SHARED_1000, {}, 45),
-    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 48)])
+    ("shared_1000", _SHARED_2000, {"updates_per_collect": 2000}, 48),
+    ("shared_2000", _SHARED_2000, {}, 48)])
 def test_settings_rebuild_the_committed_results_configs(setting, dirs, overrides, at_least):
   """Every committed seed of the README's shared-setting tables ran with exactly the config
   the setting (and the `--set=` overrides its commands name) builds (a field added since a

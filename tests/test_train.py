@@ -590,7 +590,7 @@ def test_launcher_setting_flag_and_flags_over_it():
     (["--agent=dqn"], "roma"),
     (["--task=boil_water"], "toast_bread"),
     (["--preset=huge"], "paper"),
-    (["--setting=tuned"], "<paper|shared|shared_1000>"),
+    (["--setting=tuned"], "<paper|shared|shared_1000|shared_2000>"),
     (["--num_seeds=0"], "num_seeds"),
     (["--object_norm=l2"], "layer_norm"),
     (["--attention_norm=l2"], "logit_soft_cap"),
