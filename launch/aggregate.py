@@ -339,10 +339,10 @@ def main(argv):
       reference_from = (f"`{ref_folder}/` ({len(glob.glob(os.path.join(ref_folder, 'seed_*.csv')))}"
                         " seeds)" if os.path.isdir(ref_folder) else f"none in `{ref_folder}/`")
     read_from = ""
-    if agent_dirs:
-      sources = agent_sources(results_dir, task, agent_dirs)
+    if agent_dirs:  # task_stats read each agent named there from its folder, the rest here
       read_from = "; ".join(
-          f"{s.agent} `{os.path.join(sources[s.agent], task, s.agent)}/`" for s in stats)
+          f"{s.agent} `{os.path.join(agent_dirs.get(s.agent, results_dir), task, s.agent)}/`"
+          for s in stats)
     if task not in tasks:
       continue
     task_dir = os.path.join(results_dir, task)

@@ -59,6 +59,7 @@ from absl import app
 from absl import flags
 
 from launch import _machine
+from launch.runner import SETTINGS
 
 SUITE_NAMES = ["env", "train", "targets", "updates"]
 
@@ -80,9 +81,9 @@ flags.DEFINE_enum("agent", "roma", ["roma", "rodqn", "gt"], "Agent (train suite)
 flags.DEFINE_integer("train_steps_timed", 2, "Timed calls of the default fused train step "
                      "(train suite; after one untimed call): the number of interleaved "
                      "timing rounds.")
-# The values are roma_jax.settings.SETTING_NAMES (tests/test_benchmark.py checks it), listed
-# here so that flag parsing does not import jax.
-flags.DEFINE_enum("setting", "shared_1000", ["paper", "shared", "shared_1000", "shared_2000"],
+# launch.runner's copy of roma_jax.settings.SETTING_NAMES, so that flag parsing does not import
+# jax (tests/test_benchmark.py checks they match).
+flags.DEFINE_enum("setting", "shared_1000", list(SETTINGS),
                   "Named setting (roma_jax.settings) of the updates suite.")
 flags.DEFINE_list("updates_per_collect", ["1000", "2000"], "Updates per collection the "
                   "updates suite times (at least two distinct values; the first is the "

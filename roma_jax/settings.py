@@ -38,8 +38,6 @@ _ROMA_OBJECT_MODEL = dict(model_kernel="cosine", model_tau=0.1, model_beta=0.03)
 _DQN = {"paper": {}, "shared": _SHARED_DQN,
         "shared_1000": {**_SHARED_DQN, "updates_per_collect": 1000},
         "shared_2000": {**_SHARED_DQN, "updates_per_collect": 2000}}
-_OBJECT_MODEL = {"paper": {}, "shared": _ROMA_OBJECT_MODEL,
-                 "shared_1000": _ROMA_OBJECT_MODEL, "shared_2000": _ROMA_OBJECT_MODEL}
 SETTING_NAMES = tuple(_DQN)
 
 
@@ -47,7 +45,8 @@ def setting_overrides(setting: str, agent: str) -> dict:
   """The TrainConfig fields `setting` sets for `agent` (a new dict; {} for "paper")."""
   if setting not in _DQN:
     raise ValueError(f"Unknown setting {setting!r}; valid settings: {', '.join(SETTING_NAMES)}")
-  extra = _OBJECT_MODEL[setting] if agent == "roma" else {}
+  # Every setting but the paper's gives roma the same object model; gt and rodqn have none.
+  extra = _ROMA_OBJECT_MODEL if agent == "roma" and setting != "paper" else {}
   return {**_DQN[setting], **extra}
 
 
