@@ -308,7 +308,7 @@ def run_training(config, seeds: Sequence[int], logdir: str, *, resume: bool = Fa
     log(f"resumed from {ckpt_path} at {int(np.asarray(state.env_steps)[0]):,} env steps "
         f"({_clock(wall_offset)} of training so far)")
   state = train.shard_over_seeds(state, len(seeds))
-  train_step = jax.jit(jax.vmap(trainer.train_step), donate_argnums=0)
+  train_step = jax.jit(train.map_seeds(trainer.train_step), donate_argnums=0)
   evaluate = jax.jit(jax.vmap(trainer.evaluate))
   eval_keys = lambda steps: jax.vmap(lambda k: jax.random.fold_in(k, steps))(keys)
 

@@ -78,6 +78,7 @@ class TrainConfig:
   max_episode_steps: int = _f(500, "episode time limit, steps (C.1)")
   cell_size: float = _f(0.25, "metres per grid cell (AI2-THOR's step)")
   n_step: int = _f(1, "DQN target length; 1 = eq. 1 (beyond paper)")
+  slot_buckets: int = _f(4, "patch-slot widths an update may run at; 1 = all (compute only)")
   advantage_learning: float = _f(0.0, "advantage learning alpha in [0, 1); 0 = eq. 1 "
                                  "(beyond paper)")
   clip_bootstrap: bool = _f(False, "clip the bootstrap to the return range [-4, 1] "
@@ -117,7 +118,7 @@ class TrainConfig:
     _choice("preset", self.preset, PRESETS, "presets")
     for name in ("num_envs", "collect_steps", "total_steps", "updates_per_collect",
                  "batch_size", "n_step", "replay_capacity", "eval_every", "eval_frames",
-                 "max_episode_steps", "model_negatives"):
+                 "max_episode_steps", "model_negatives", "slot_buckets"):
       if getattr(self, name) <= 0:
         raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
     if self.eval_every % self.samples_per_step:

@@ -344,6 +344,13 @@ def replay_sample_prioritized_indices(buffer: ReplayBuffer, key, batch_size: int
   return env_idx.astype(jnp.int32), slot_idx.astype(jnp.int32), weight.astype(jnp.float32)
 
 
+def replay_gather_n_step(buffer: ReplayBuffer, env_idx, slot_idx, weight, n_step: int = 1,
+                         gamma: Optional[float] = None) -> Transition:
+  """The transitions at the given frames, with their n-step targets when n_step > 1."""
+  return _with_multi_step(buffer, replay_gather(buffer, env_idx, slot_idx, weight),
+                          env_idx, slot_idx, n_step, gamma)
+
+
 def replay_sample_prioritized(buffer: ReplayBuffer, key, batch_size: int,
                               importance_exponent, n_step: int = 1,
                               gamma: Optional[float] = None
@@ -370,6 +377,92 @@ def replay_update_priorities(priority, max_priority, env_idx, slot_idx, td_error
   priority = priority.at[env_idx, slot_idx].set(new, mode="drop")
   max_priority = jnp.maximum(max_priority, jnp.max(jnp.where(real, new, 0.0)))
   return priority, max_priority.astype(jnp.float32)
+
+
+# ---------------------------------------------------------------- blocked priorities
+PRIORITY_BLOCK = 1024  # priorities per block of a PriorityIndex
+
+
+@struct.dataclass
+class PriorityIndex:
+  """The sampleable transitions' priorities in blocks, with each block's sum: a two-level
+  sum tree, so a draw reads the block sums and one block instead of a cumulative sum
+  over the whole buffer (issue 65). Built by `priority_index` from a buffer whose frames
+  stay fixed while it is used (the update loop of one train step); updated in place by
+  `index_update_priorities`; written back with `index_priorities`."""
+  mass: jax.Array          # float32 [num_blocks, PRIORITY_BLOCK]: p_i, 0 if not sampleable
+  block_sum: jax.Array     # float32 [num_blocks]: the sum of each block of `mass`
+  num_positive: jax.Array  # int32: sampleable transitions with p_i > 0 (the N of P(i))
+  max_priority: jax.Array  # float32: the largest p so far (replay_update_priorities')
+
+
+def priority_index(buffer: ReplayBuffer, block: int = PRIORITY_BLOCK) -> PriorityIndex:
+  """The PriorityIndex of a prioritized buffer's sampleable transitions."""
+  if buffer.priority is None:
+    raise ValueError("priority_index needs a buffer made with "
+                     "replay_init(..., prioritized=True)")
+  p = jnp.where(sampleable_mask(buffer), buffer.priority, 0.0).reshape(-1)
+  num_blocks = -(-p.shape[0] // block)
+  mass = jnp.pad(p, (0, num_blocks * block - p.shape[0])).reshape(num_blocks, block)
+  return PriorityIndex(mass=mass, block_sum=jnp.sum(mass, axis=1),
+                       num_positive=jnp.sum(p > 0).astype(jnp.int32),
+                       max_priority=buffer.max_priority)
+
+
+def index_priorities(index: PriorityIndex, buffer: ReplayBuffer) -> ReplayBuffer:
+  """The buffer with the index's priorities written back (the frames that were not
+  sampleable keep theirs: an update only changes sampled, hence sampleable, ones)."""
+  p = index.mass.reshape(-1)[:buffer.priority.size].reshape(buffer.priority.shape)
+  return buffer.replace(priority=jnp.where(sampleable_mask(buffer), p, buffer.priority),
+                        max_priority=index.max_priority)
+
+
+def index_sample(index: PriorityIndex, key, batch_size: int, importance_exponent,
+                 length: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """(env_index [B], slot_index [B], weight [B]) as replay_sample_prioritized_indices
+  draws them (stratified proportional sampling, IS weights normalised by the batch's
+  largest), read from the block sums and one block per draw."""
+  block = index.mass.shape[1]
+  block_end = jnp.cumsum(index.block_sum)
+  total = block_end[-1]
+  u = (jnp.arange(batch_size) + jax.random.uniform(key, (batch_size,))) / batch_size * total
+  b = jnp.clip(jnp.searchsorted(block_end, u, side="right"), 0, index.mass.shape[0] - 1)
+  rows = index.mass[b]                                                     # [B, block]
+  within = u - (block_end[b] - index.block_sum[b])
+  offset = jax.vmap(lambda c, x: jnp.searchsorted(c, x, side="right"))(
+      jnp.cumsum(rows, axis=1), within)
+  offset = jnp.clip(offset, 0, block - 1)
+  p_drawn = jnp.take_along_axis(rows, offset[:, None], axis=1)[:, 0]
+  flat = b * block + offset
+  # Float rounding at a block or slice edge could land on a zero-priority entry: such a
+  # draw gets weight 0 like a filler.
+  ok = (p_drawn > 0) & (total > 0)
+  prob = p_drawn / jnp.maximum(total, 1e-30)
+  weight = jnp.where(ok, (index.num_positive * jnp.maximum(prob, 1e-30))
+                     ** -importance_exponent, 0.0)
+  weight = weight / jnp.maximum(jnp.max(weight), 1e-30)
+  flat = jnp.where(ok, flat, 0)
+  env_idx, slot_idx = jnp.divmod(flat, length)
+  return env_idx.astype(jnp.int32), slot_idx.astype(jnp.int32), weight.astype(jnp.float32)
+
+
+def index_update_priorities(index: PriorityIndex, env_idx, slot_idx, td_error, weight,
+                            exponent: float, length: int, eps: float = 1e-6
+                            ) -> PriorityIndex:
+  """replay_update_priorities on a PriorityIndex: the real samples' p_i = (|delta_i| +
+  eps)^exponent, and the touched blocks' sums recomputed from their entries (exact, no
+  running sum to drift)."""
+  new = ((jnp.abs(td_error) + eps) ** exponent).astype(jnp.float32)
+  real = weight > 0
+  block = index.mass.shape[1]
+  flat = env_idx * length + slot_idx
+  b, offset = jnp.divmod(flat, block)
+  # Fillers are sent out of bounds and dropped.
+  mass = index.mass.at[jnp.where(real, b, index.mass.shape[0]), offset].set(new, mode="drop")
+  block_sum = index.block_sum.at[b].set(jnp.sum(mass[b], axis=1))
+  max_priority = jnp.maximum(index.max_priority, jnp.max(jnp.where(real, new, 0.0)))
+  return index.replace(mass=mass, block_sum=block_sum,
+                       max_priority=max_priority.astype(jnp.float32))
 
 
 def replay_bytes_per_transition(buffer: ReplayBuffer) -> float:

@@ -4,7 +4,9 @@
   init(key) -> TrainState
   train_step(state) -> (state, metrics)   # collect T steps x num_envs, insert, m updates
   evaluate(state, key) -> metrics         # 5K frames at epsilon 0.1 (section 5.2)
-All of them jit once and vmap over seeds (`jax.vmap(init)(keys)`); the Python loop in
+All of them jit once and run over a leading seed axis: `jax.vmap(init)(keys)`, and
+`map_seeds(train_step)` (one seed after another, so the update's per-batch choice of slot
+width stays a real branch: under vmap lax.switch computes every branch); the Python loop in
 launch/train.py only logs, evaluates, checkpoints and prints progress. The loss (eq. 9)
 and one gradient step on it are roma_jax.agent.learner's; the losses themselves are
 roma_jax.agent.objectives'.
@@ -146,30 +148,30 @@ def make_train(config: TrainConfig):
   gradient_step = learner.make_gradient_step(config, loss_fn, optimizer)
 
   def update(buffer: rb.ReplayBuffer, importance_exponent, carry, _):
-    params, target_params, opt_state, key, priority, max_priority = carry
+    params, target_params, opt_state, key, index = carry
     key, k_sample, k_loss = jax.random.split(key, 3)
     if config.prioritized_replay:
-      # The frames stay read-only; only the priorities are carried through the loop.
-      batch, (env_idx, slot_idx) = rb.replay_sample_prioritized(
-          buffer.replace(priority=priority), k_sample, config.batch_size,
-          importance_exponent, n_step=config.n_step, gamma=config.gamma)
+      # The frames stay read-only; only the blocked priorities are carried through the loop.
+      env_idx, slot_idx, weight = rb.index_sample(index, k_sample, config.batch_size,
+                                                  importance_exponent, buffer.length)
+      batch = rb.replay_gather_n_step(buffer, env_idx, slot_idx, weight, config.n_step,
+                                      config.gamma)
     else:
       batch = rb.replay_sample(buffer, k_sample, config.batch_size, n_step=config.n_step,
                                gamma=config.gamma)
     params, target_params, opt_state, metrics, td_error = gradient_step(
         params, target_params, opt_state, batch, k_loss)
     if config.prioritized_replay:
-      priority, max_priority = rb.replay_update_priorities(
-          priority, max_priority, env_idx, slot_idx, td_error, batch.weight,
-          config.priority_exponent)
-    return (params, target_params, opt_state, key, priority, max_priority), metrics
+      index = rb.index_update_priorities(index, env_idx, slot_idx, td_error, batch.weight,
+                                         config.priority_exponent, buffer.length)
+    return (params, target_params, opt_state, key, index), metrics
 
   def train_step(state: TrainState):
     state, stats = collect(state)
     # The buffer is read-only during the updates: close over it rather than carry it,
     # so the loop never copies it.
-    carry = (state.params, state.target_params, state.opt_state, state.key,
-             state.buffer.priority, state.buffer.max_priority)
+    index = rb.priority_index(state.buffer) if config.prioritized_replay else None
+    carry = (state.params, state.target_params, state.opt_state, state.key, index)
     # Uniform replay never reads it: leave total_steps out of that graph, so runs that
     # differ only in their length share one compilation (and the XLA compilation cache).
     importance_exponent = (importance_exponent_at(config, state.env_steps)
@@ -177,11 +179,12 @@ def make_train(config: TrainConfig):
     carry, metrics = jax.lax.scan(
         functools.partial(update, state.buffer, importance_exponent),
         carry, None, length=config.updates_per_collect)
-    params, target_params, opt_state, key, priority, max_priority = carry
+    params, target_params, opt_state, key, index = carry
+    buffer = (rb.index_priorities(index, state.buffer) if config.prioritized_replay
+              else state.buffer)
     state = state.replace(params=params, target_params=target_params, opt_state=opt_state,
                           key=key, updates=state.updates + config.updates_per_collect,
-                          buffer=state.buffer.replace(priority=priority,
-                                                      max_priority=max_priority))
+                          buffer=buffer)
     metrics = jax.tree.map(jnp.mean, metrics)
     episodes = jnp.maximum(stats["episodes"], 1)
     metrics.update(env_steps=state.env_steps, updates=state.updates,
@@ -240,6 +243,35 @@ class Trainer:
   optimizer: Any
   gradient_step: Any   # one update on a given batch (used by the Python-loop reference)
   loss: Any            # the loss of that update, eq. 9 (make_loss), for diagnostics
+
+
+def map_seeds(fn):
+  """`fn` over a leading seed axis of every argument and output, seed after seed.
+
+  Like jax.vmap(fn) in what it returns, but each seed runs the unbatched program, so a
+  lax.switch inside (the update's slot width) runs one branch, not all of them. One seed
+  is squeezed rather than mapped (no copy of the state); several run under lax.map, and on
+  several devices under shard_map with each device mapping its own seeds (the seed axis
+  placed as `shard_over_seeds` does)."""
+
+  def one_by_one(*args):
+    return jax.lax.map(lambda a: fn(*a), args)
+
+  def mapped(*args):
+    num_seeds = jax.tree.leaves(args)[0].shape[0]
+    if num_seeds == 1:
+      out = fn(*jax.tree.map(lambda x: x[0], args))
+      return jax.tree.map(lambda x: x[None], out)
+    devices = jax.local_devices()
+    if len(devices) == 1:
+      return one_by_one(*args)
+    mesh = jax.sharding.Mesh(devices, ("seed",))
+    spec = jax.sharding.PartitionSpec("seed")
+    # check_vma=False: the env's lax.cond mixes per-seed values and constants.
+    return jax.shard_map(one_by_one, mesh=mesh, in_specs=spec, out_specs=spec,
+                         check_vma=False)(*args)
+
+  return mapped
 
 
 def shard_over_seeds(tree, num_seeds: int):

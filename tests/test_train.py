@@ -31,7 +31,7 @@ def trainer():
 
 @pytest.fixture(scope="module")
 def vmapped(trainer):
-  return (jax.jit(jax.vmap(trainer.init)), jax.jit(jax.vmap(trainer.train_step)))
+  return (jax.jit(jax.vmap(trainer.init)), jax.jit(train.map_seeds(trainer.train_step)))
 
 
 def _seeds(*seeds):
@@ -519,7 +519,7 @@ trainer = train.make_train(config)
 keys = jax.vmap(jax.random.key)(jnp.arange(2, dtype=jnp.uint32))
 state = jax.jit(jax.vmap(trainer.init))(keys)
 sharded = train.shard_over_seeds(state, 2)
-step = jax.jit(jax.vmap(trainer.train_step))
+step = jax.jit(train.map_seeds(trainer.train_step))
 sharded, _ = step(sharded)
 plain, _ = step(state)
 leaf = jax.tree.leaves(sharded.params)[0]
@@ -574,7 +574,7 @@ def test_training_lifts_success_above_random_on_an_nt_task():
   # One compilation for both: epsilon 1 (the random policy) and the protocol's 0.1.
   evaluate = jax.jit(jax.vmap(trainer.evaluate, in_axes=(0, 0, None)))
   random_rate = float(jnp.mean(evaluate(state, eval_keys, jnp.float32(1.0))["success_rate"]))
-  step = jax.jit(jax.vmap(trainer.train_step), donate_argnums=0)
+  step = jax.jit(train.map_seeds(trainer.train_step), donate_argnums=0)
   for _ in range(config.num_train_steps):
     state, _ = step(state)
   trained = evaluate(state, eval_keys, jnp.float32(config.eval_epsilon))["success_rate"]

@@ -203,16 +203,43 @@ class ConvEncoder(nn.Module):
     return x.reshape(lead + (self.out_dim,))
 
 
+class SharedInputDense(nn.Module):
+  """nn.Dense on [x, broadcast(shared)] without building the broadcast: x [B, N, d_x],
+  shared [B, d_s] -> [B, N, features] = x W_x + (shared W_s + b) per slot.
+
+  The same maths and the same parameters (kernel [d_x + d_s, features], bias, Flax's
+  Dense initialisers) as nn.Dense on the concatenation, but the shared part is multiplied
+  once per sample instead of once per slot (issue 65)."""
+  features: int
+
+  @nn.compact
+  def __call__(self, x, shared):
+    width = x.shape[-1] + shared.shape[-1]
+    kernel = self.param("kernel", nn.initializers.lecun_normal(), (width, self.features),
+                        jnp.float32)
+    bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
+    per_sample = shared @ kernel[x.shape[-1]:] + bias                     # [B, features]
+    return x @ kernel[:x.shape[-1]] + per_sample[:, None, :]
+
+
 class MLP(nn.Module):
-  """Dense layers with Leaky ReLU between them; `activate_last` also after the last."""
+  """Dense layers with Leaky ReLU between them; `activate_last` also after the last.
+
+  `mlp(x)`, or `mlp(x, shared)` for per-slot inputs x [B, N, d] whose concatenation with
+  shared [B, d_s] (the same for every slot) is the real input: the same function and
+  parameters as `mlp(concat([x, broadcast(shared)]))`, with the first layer's shared
+  part computed once per sample (SharedInputDense)."""
   widths: Sequence[int]
   activate_last: bool = False
 
   @nn.compact
-  def __call__(self, x):
+  def __call__(self, x, shared=None):
     for i, width in enumerate(self.widths):
       last = i == len(self.widths) - 1
-      x = nn.Dense(width)(x)
+      if i == 0 and shared is not None:
+        x = SharedInputDense(width, name="Dense_0")(x, shared)
+      else:
+        x = nn.Dense(width, name=f"Dense_{i}")(x)
       if not last or self.activate_last:
         x = nn.leaky_relu(x)
     return x
@@ -307,7 +334,6 @@ class RelationalObjectDQN(nn.Module):
     mask = obs.patch_mask.astype(bool)
     z_obj = self.encode_objects(obs)                     # [B, N, d_o]
     z_ctx = self.encode_context(obs)                     # [B, d_ctx]
-    num_slots = z_obj.shape[1]
     # eq. 2: R(z^{o,i}, Z^o) for every slot, and R(z^k, Z^o) for the navigation head.
     qk, cap = self.config.normalize_qk, self.config.logit_cap
     relation = masked_attention(qk(self.object_queries(z_obj)), qk(self.object_keys(z_obj)),
@@ -315,9 +341,8 @@ class RelationalObjectDQN(nn.Module):
     context_relation = masked_attention(qk(self.context_queries(z_ctx))[:, None, :],
                                         qk(self.context_keys(z_obj)), z_obj, mask, cap)[:, 0]
     # eq. 3: Q_int per slot from [z^{o,i}, R(z^{o,i}, Z^o), z^k]; Q_nav from [z^k, R(z^k, Z^o)].
-    ctx_per_slot = jnp.broadcast_to(z_ctx[:, None, :], z_ctx.shape[:1] + (num_slots,)
-                                    + z_ctx.shape[1:])
-    q_int = self.f_int(jnp.concatenate([z_obj, relation, ctx_per_slot], axis=-1))
+    # z^k is the same for every slot: f_int's first layer multiplies it once per sample.
+    q_int = self.f_int(jnp.concatenate([z_obj, relation], axis=-1), z_ctx)
     q_int = jnp.where(mask[..., None], q_int, -jnp.inf)  # padded slots: never chosen
     q_nav = self.f_nav(jnp.concatenate([z_ctx, context_relation], axis=-1))
     q = jnp.concatenate([q_nav, q_int.reshape(q_int.shape[0], -1)], axis=-1)
@@ -339,9 +364,8 @@ class RelationalObjectDQN(nn.Module):
     # eq. 7: z^a = W^o z^{o,c} (*) W^b b (multiplicative action encoding).
     z_action = self.action_object(z_chosen) * self.action_interaction(
         jax.nn.one_hot(interaction, self.num_interactions, dtype=z_obj.dtype))
-    z_action = jnp.broadcast_to(z_action[:, None, :], z_action.shape[:1] + (num_slots,)
-                                + z_action.shape[1:])
-    return self.f_model(jnp.concatenate([z_obj, relation, z_action], axis=-1))
+    # z^a is the same for every slot: f_model's first layer multiplies it once per sample.
+    return self.f_model(jnp.concatenate([z_obj, relation], axis=-1), z_action)
 
 
 def make_network(agent: str, preset: str = "cpu", **overrides) -> RelationalObjectDQN:

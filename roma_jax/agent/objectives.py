@@ -93,9 +93,14 @@ def select_positives(z_t, z_next, mask_next):
   return jnp.argmax(cos, axis=-1).astype(jnp.int32), jnp.max(cos, axis=-1)
 
 
-def sample_negative_indices(key, mask_next, positive_index, num_negatives):
+def sample_negative_indices(key, mask_next, positive_index, num_negatives,
+                            draw_slots: Optional[int] = None):
   """K negatives per anchor, uniform with replacement over the batch's valid next-step
   slots (pool of B * N, padding excluded) minus the anchor's own positive.
+
+  `draw_slots` >= N (static): draw as for that many slots and keep the first N, so a
+  batch cut to its first N slots (learner.trim_slots) gets the negatives it would get
+  at full width: the valid slots keep their order, hence their ranks in the pool.
 
   Returns (flat indices into the [B * N] pool [B, N, K] int32, has_negatives [B, N]
   bool: False when the positive is the only valid encoding of the pool).
@@ -109,8 +114,9 @@ def sample_negative_indices(key, mask_next, positive_index, num_negatives):
   positive_flat = jnp.arange(batch, dtype=jnp.int32)[:, None] * slots + positive_index
   positive_rank = rank[positive_flat]                                     # [B, N]
   # Draw among num_valid - 1 candidates, then skip over the positive's rank.
-  draw = jax.random.randint(key, (batch, slots, num_negatives), 0,
-                            jnp.maximum(num_valid - 1, 1))
+  drawn = slots if draw_slots is None else max(draw_slots, slots)
+  draw = jax.random.randint(key, (batch, drawn, num_negatives), 0,
+                            jnp.maximum(num_valid - 1, 1))[:, :slots]
   draw = jnp.where(draw >= positive_rank[..., None], draw + 1, draw)
   draw = jnp.clip(draw, 0, batch * slots - 1)
   return valid_order[draw], jnp.broadcast_to(num_valid > 1, (batch, slots))
@@ -118,7 +124,8 @@ def sample_negative_indices(key, mask_next, positive_index, num_negatives):
 
 def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, key, tau,
                             clip: Optional[float] = 85.0, num_negatives: int = 20,
-                            negative_index=None, weights=None, kernel: str = "dot"):
+                            negative_index=None, weights=None, kernel: str = "dot",
+                            draw_slots: Optional[int] = None):
   """ROMA's contrastive object-model loss (eqs. 6, 12-14; A.1.1) -> (loss, aux).
 
   F [B, N, D]: object-model predictions for the slots at t (eq. 8); z_t, z_next
@@ -132,6 +139,7 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
   correction): the mean over anchors is then weighted by their transition's weight, so
   the object model's objective is the one under uniform replay. 0/1 weights (the uniform
   sampler's mask) give exactly the unweighted mean.
+  `draw_slots`: see sample_negative_indices (for a batch cut to its first N slots).
   `kernel` "dot" scores F.z (the paper's); "cosine" scores F.z / (|F| |z|), so the scores
   are bounded by 2 / tau and cannot grow with the encodings (docs/notebook/notebook.md sec. 17).
   The t+1 encodings (positives and negatives) carry gradient, as eq. 6 is read here.
@@ -161,7 +169,7 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
 
   if negative_index is None:
     negative_index, has_negatives = sample_negative_indices(
-        key, mask_next, positive_index, num_negatives)
+        key, mask_next, positive_index, num_negatives, draw_slots)
   else:
     has_negatives = jnp.broadcast_to(jnp.sum(mask_next) > 1, (batch, slots))
   unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), COSINE_EPS)
