@@ -12,6 +12,8 @@ r"""Benchmarks of roma_jax, one module per suite:
   targets    targets: n-step targets and prioritized replay against the default step
   updates    updates: one setting's train step at several updates per collection
   reference  the Python-loop ("CleanRL way") reference the train suite times
+  torch_peer a PyTorch peer of one default-setting update, checked against the JAX one
+             (`python -m launch.bench.torch_peer`; needs the optional extra `torch`)
 
 Results go to --out (default runs/benchmarks/, untracked); the committed figures in
 results/benchmarks/ are replaced only with --update_committed. Every result file embeds
