@@ -17,6 +17,9 @@ torch = pytest.importorskip("torch")
 
 from launch.bench import torch_peer as tp  # noqa: E402  (needs torch)
 
+# One worker builds the module fixtures (two train-step compiles) for every test here.
+pytestmark = [pytest.mark.xdist_group("torch_peer"), pytest.mark.long_running]
+
 # tests/test_regression.py's TINY, with n_step 3 (its roma_per_n3_al case) over the
 # default setting, which also sets prioritized replay, advantage learning and the clip.
 TINY = dict(task="make_coffee_nt", num_envs=2, collect_steps=16, batch_size=8,

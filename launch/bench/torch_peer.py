@@ -730,6 +730,11 @@ def check_against_jax(agent: str = "roma", fixed: Optional[FixedBatch] = None,
   grad_norm_rel; for the new params and target params the largest abs difference, also
   relative to the largest abs param change of the JAX step (params_rel_to_step), and the
   same for the torch optimizer fed JAX's gradients (*_from_jax_grads_*).
+
+  Meant for the default setting (cosine kernel, tau 0.1). Under the paper's dot kernel
+  and tau 8.75e-5 nearly every score saturates the clip or exp underflows: there eager
+  JAX and torch give the object model exactly 0 gradient where jitted JAX leaves ~1e-9
+  (XLA's fused evaluation), so grads_rel reads 1 on those leaves though the rest agree.
   """
   fixed = fixed if fixed is not None else make_fixed_batch(agent, seed=seed, **fixed_kwargs)
   return summarize(compare_with_jax(fixed, seed), fixed.config)
