@@ -47,7 +47,7 @@ from torch import nn
 from roma_jax import config as config_lib
 from roma_jax import replay as rb
 from roma_jax import train
-from roma_jax.agent import networks, objectives
+from roma_jax.agent import learner, networks, objectives
 from roma_jax.env import objects as O
 
 LEAKY_SLOPE = 0.01  # flax.linen.leaky_relu's default negative_slope
@@ -608,7 +608,6 @@ def jax_negatives(trainer: train.Trainer, params, batch: rb.Transition, key):
   config, network = trainer.config, trainer.network
   if config.agent != "roma":
     return None
-  from roma_jax.agent import learner
 
   def draw(params, batch, key):
     out = network.apply(params, batch.obs)
