@@ -144,3 +144,58 @@ def test_machine_description_names_the_cpu_generation_and_simd():
   assert _machine._cpu_id("")["cpu_simd"] == []
   info = _machine.describe()
   assert {"cpu", "cpu_family_model_stepping", "cpu_simd", "cpu_usable"} <= set(info), info
+
+
+@pytest.mark.parametrize("flag, message", [
+    ("--baseline=notacommit", "--baseline=notacommit: not a commit of this repository"),
+    ("--agents=roma,dqn", "--agents=roma,dqn: valid agents are roma, rodqn, gt"),
+    ("--rounds=0", "--rounds must be >= 1"),
+])
+def test_bad_speed_suite_flags_named_before_any_work(flag, message):
+  result = _python("-m", "launch.bench", "--suite=speed", flag)
+  assert result.returncode != 0
+  assert message in result.stderr, result.stderr[-2000:]
+  assert "matmul peak" not in result.stdout  # nothing was timed
+  assert "Traceback" not in result.stderr
+
+
+def test_speed_flops_at_the_mean_slot_width():
+  check = ("from launch.bench.speed import mean_flops as f; "
+           "assert f({'all': 7.0}, 12.0) == 7.0; "
+           "w = {'5': 1.0, '10': 2.0, '15': 4.0, '20': 5.0}; "
+           "assert f(w, 12.5) == 3.0 and f(w, 3.0) == 1.0 and f(w, 20.0) == 5.0; "
+           "assert f(w, None) == 5.0; print('ok')")
+  result = _python("-c", check)
+  assert result.stdout.strip() == "ok", result.stderr[-2000:]
+
+
+def test_speed_worker_runs_the_tree_it_is_given(tmp_path):
+  """The speed suite's worker, on this commit unpacked elsewhere, imports that tree's
+  roma_jax (not this checkout's) and answers setup and timing requests."""
+  tree = tmp_path / "tree"
+  tree.mkdir()
+  archive = subprocess.run(["git", "-C", _ROOT, "archive", "HEAD", "roma_jax"],
+                           capture_output=True, check=True).stdout
+  subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+  fields = dict(task="make_coffee_nt", agent="roma", num_envs=2, collect_steps=8,
+                updates_per_collect=3, batch_size=4, replay_capacity=64, eval_every=16,
+                eval_frames=16, total_steps=32, prioritized_replay=True, n_step=3)
+  requests = [dict(op="setup", fields=fields, seed=0, warm_steps=1),
+              dict(op="time", what="collect"), dict(op="time", what="step"),
+              dict(op="time", what="eval"), dict(op="setup", fields={"task": "nope"}, seed=0,
+                                                 warm_steps=0), dict(op="quit")]
+  worker = os.path.join(_ROOT, "launch", "bench", "speed_worker.py")
+  out = subprocess.run([sys.executable, worker], input="\n".join(map(json.dumps, requests)),
+                       capture_output=True, text=True, timeout=300, cwd=str(tree),
+                       env=dict(os.environ, PYTHONPATH=str(tree)))
+  answers = [json.loads(line) for line in out.stdout.splitlines()]
+  assert len(answers) == 5, out.stderr[-2000:]
+  setup, collect, step, evaluation, bad = answers
+  assert setup["roma_jax"].startswith(str(tree)), setup["roma_jax"]
+  assert setup["compile_step_s"] > 0 and setup["flops"]
+  assert set(setup["flops"]) == {"5", "10", "15", "20"}  # the slot widths' FLOPs
+  assert sorted(setup["flops"].values(), key=float) == [setup["flops"][w]
+                                                         for w in ("5", "10", "15", "20")]
+  assert collect["seconds"] > 0 and step["seconds"] > 0 and evaluation["seconds"] > 0
+  assert 1 <= step["update_slots"] <= 20
+  assert "nope" in bad["error"]

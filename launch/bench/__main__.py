@@ -4,6 +4,7 @@
   train    the fused train step of the default config against a Python-loop reference
   targets  n-step targets and prioritized replay against the default train step
   updates  one setting's train step at several --updates_per_collect
+  speed    a default seed's cost against an older commit (--baseline), the PyTorch peer
 
 Results go to --out (default runs/benchmarks/); the committed figures in
 results/benchmarks/ are replaced only with --update_committed.
@@ -20,6 +21,7 @@ from launch.bench.common import FLAGS, SUITE_NAMES
 from launch.bench.env import suite_env
 from launch.bench.targets import suite_targets
 from launch.bench.train import suite_train
+from launch.bench.speed import suite_speed
 from launch.bench.updates import suite_updates
 
 SUITES: dict[str, Callable[[], dict]] = {
@@ -27,6 +29,7 @@ SUITES: dict[str, Callable[[], dict]] = {
     "train": suite_train,
     "targets": suite_targets,
     "updates": suite_updates,
+    "speed": suite_speed,
 }
 assert sorted(SUITES) == sorted(SUITE_NAMES)
 flags.adopt_module_key_flags(common)  # --help lists the suites' flags

@@ -19,7 +19,7 @@ from absl import flags
 
 from launch.runner import SETTINGS
 
-SUITE_NAMES = ["env", "train", "targets", "updates"]
+SUITE_NAMES = ["env", "train", "targets", "updates", "speed"]
 DEFAULT_OUT = os.path.join("runs", "benchmarks")
 COMMITTED_OUT = os.path.join("results", "benchmarks")
 _REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

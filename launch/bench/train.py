@@ -250,8 +250,8 @@ def _figures(base, r: types.SimpleNamespace) -> types.SimpleNamespace:
   projection["dominant"] = ("updates" if projection["updates_s"] >= projection["collection_s"]
                             else "collection")
   projection["note"] = ("target on median step and eval times; excludes checkpoint saves (every "
-                        "100K steps) and Python logging; jit(train_step) without the "
-                        "1-seed vmap launch/train.py adds")
+                        "100K steps) and Python logging; jit(train_step), the program "
+                        "launch/train.py runs for one seed (train.map_seeds squeezes it)")
 
   # ------------------------------------------------- 4. replay and targets
   raw = obs_bytes.pixels if FLAGS.agent != "gt" else obs_bytes.stored

@@ -16,7 +16,7 @@ def main():
   tr = train.make_train(cfg)
   keys = jax.vmap(jax.random.key)(jnp.arange(seeds))
   st = jax.jit(jax.vmap(tr.init))(keys)
-  step = jax.jit(jax.vmap(tr.train_step), donate_argnums=0)
+  step = jax.jit(train.map_seeds(tr.train_step), donate_argnums=0)
   ev = jax.jit(jax.vmap(tr.evaluate))
   rand = jax.jit(jax.vmap(train.make_train(cfg.replace(eval_epsilon=1.0)).evaluate))(st, keys)
   print(kw, "random:", np.round(np.asarray(rand["success_rate"]), 3), flush=True)
