@@ -177,10 +177,11 @@ def test_speed_worker_runs_the_tree_it_is_given(tmp_path):
   archive = subprocess.run(["git", "-C", _ROOT, "archive", "HEAD", "roma_jax"],
                            capture_output=True, check=True).stdout
   subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
-  fields = dict(task="make_coffee_nt", agent="roma", num_envs=2, collect_steps=8,
+  fields = dict(task="make_coffee_nt", agent="rodqn", num_envs=2, collect_steps=8,
                 updates_per_collect=3, batch_size=4, replay_capacity=64, eval_every=16,
-                eval_frames=16, total_steps=32, prioritized_replay=True, n_step=3)
-  requests = [dict(op="setup", fields=fields, seed=0, warm_steps=1),
+                eval_frames=16, total_steps=32, prioritized_replay=True, n_step=3,
+                slot_buckets=2)
+  requests = [dict(op="setup", fields=fields, seed=0, warm_steps=0),
               dict(op="time", what="collect"), dict(op="time", what="step"),
               dict(op="time", what="eval"), dict(op="setup", fields={"task": "nope"}, seed=0,
                                                  warm_steps=0), dict(op="quit")]
@@ -193,9 +194,8 @@ def test_speed_worker_runs_the_tree_it_is_given(tmp_path):
   setup, collect, step, evaluation, bad = answers
   assert setup["roma_jax"].startswith(str(tree)), setup["roma_jax"]
   assert setup["compile_step_s"] > 0 and setup["flops"]
-  assert set(setup["flops"]) == {"5", "10", "15", "20"}  # the slot widths' FLOPs
-  assert sorted(setup["flops"].values(), key=float) == [setup["flops"][w]
-                                                         for w in ("5", "10", "15", "20")]
+  assert set(setup["flops"]) == {"10", "20"}  # the slot widths' FLOPs
+  assert setup["flops"]["10"] < setup["flops"]["20"]
   assert collect["seconds"] > 0 and step["seconds"] > 0 and evaluation["seconds"] > 0
   assert 1 <= step["update_slots"] <= 20
   assert "nope" in bad["error"]

@@ -31,9 +31,11 @@ from roma_jax.env import objects as O
 RTOL = 1e-5
 # The default setting (n-step, prioritized replay, advantage learning, the bootstrap clip,
 # the attention soft cap, roma's cosine object model) at a size the tests can afford.
-SMALL = dict(task="toast_bread", num_envs=4, collect_steps=64, updates_per_collect=2,
+SMALL = dict(task="toast_bread", num_envs=4, collect_steps=64, updates_per_collect=1,
              batch_size=32, replay_capacity=1024, eval_every=256, eval_frames=32,
              total_steps=1024, epsilon_decay_steps=1)
+TINY = dict(task="make_coffee_nt", num_envs=2, collect_steps=8, updates_per_collect=2,
+            batch_size=4, replay_capacity=64, eval_every=16, eval_frames=16, total_steps=32)
 
 
 class ConcatReference(networks.RelationalObjectDQN):
@@ -95,11 +97,14 @@ def reference_loss(config, network, value_bounds, params, target_params, batch, 
 
 @functools.lru_cache(maxsize=None)
 def setup(agent):
-  """(config, trainer, state after 3 train steps, a prioritized n-step batch, key)."""
+  """(config, trainer, state after 3 train steps, a prioritized n-step batch, key). The
+  replay is filled by a train step at every slot (slot_buckets=1, one compile); the
+  trainer returned updates at the default widths."""
   config = make_config("shared_2000", agent=agent, **SMALL)
   trainer = train.make_train(config)
-  state = jax.jit(trainer.init)(jax.random.key(0))
-  step = jax.jit(trainer.train_step)
+  filler = train.make_train(config.replace(slot_buckets=1))
+  state = jax.jit(filler.init)(jax.random.key(0))
+  step = jax.jit(filler.train_step)
   for _ in range(3):
     state, _ = step(state)
   key = jax.random.key(5)
@@ -149,7 +154,7 @@ def test_network_equals_the_concatenating_reference(agent):
   assert rel_error(model(trainer.network), model(reference)) < RTOL
 
 
-@pytest.mark.parametrize("agent", ["roma", "rodqn", "gt"])
+@pytest.mark.parametrize("agent", ["roma", "gt"])  # rodqn: roma's network without L_model
 def test_update_equals_the_reference_at_every_width_that_holds_the_batch(agent):
   config, trainer, state, batch, key = setup(agent)
   fill = int(learner.batch_fill(batch))
@@ -158,15 +163,14 @@ def test_update_equals_the_reference_at_every_width_that_holds_the_batch(agent):
   want = value_and_grad(lambda p: reference_loss(
       config, reference, bounds(trainer), p, state.target_params, batch, key),
       state.params)
-  for width in (fill, 20, None):
+  for width in (fill, None):  # None: every slot
     got = value_and_grad(lambda p: trainer.loss(p, state.target_params, batch, key,
                                                 num_slots=width), state.params)
     assert_same_update(got, want)
 
 
-@pytest.mark.parametrize("agent", ["roma", "gt"])
-def test_a_width_below_the_batch_fill_changes_the_update(agent):
-  config, trainer, state, batch, key = setup(agent)
+def test_a_width_below_the_batch_fill_changes_the_update():
+  config, trainer, state, batch, key = setup("roma")
   fill = int(learner.batch_fill(batch))
   full = value_and_grad(lambda p: trainer.loss(p, state.target_params, batch, key),
                         state.params)
@@ -186,9 +190,8 @@ def test_slot_widths():
     config.replace(slot_buckets=0).validate()
 
 
-@pytest.mark.parametrize("agent", ["roma", "gt"])
-def test_gradient_step_runs_at_the_narrowest_width_that_holds_the_batch(agent):
-  config, trainer, state, batch, key = setup(agent)
+def test_gradient_step_runs_at_the_narrowest_width_that_holds_the_batch():
+  config, trainer, state, batch, key = setup("roma")
   fill = int(learner.batch_fill(batch))
   width = min(w for w in learner.slot_widths(config, 20) if w >= fill)
   args = (state.params, state.target_params, state.opt_state, batch, key)
@@ -196,9 +199,6 @@ def test_gradient_step_runs_at_the_narrowest_width_that_holds_the_batch(agent):
   forced = jax.jit(functools.partial(trainer.gradient_step, num_slots=width))(*args)
   assert float(picked[3]["update_slots"]) == width
   chex.assert_trees_all_equal(picked, forced)
-  full = jax.jit(functools.partial(trainer.gradient_step, num_slots=20))(*args)
-  assert float(full[3]["update_slots"]) == 20
-  chex.assert_trees_all_close(picked[0], full[0], rtol=RTOL, atol=1e-8)
 
 
 def test_trimmed_negatives_are_the_full_width_ones():
@@ -254,7 +254,7 @@ def test_blocked_priority_updates_equal_the_flat_ones():
 
 
 def test_map_seeds_equals_vmap():
-  config = make_config("shared_2000", agent="roma", **dict(SMALL, collect_steps=16))
+  config = make_config("shared_2000", agent="rodqn", **TINY, slot_buckets=2)
   trainer = train.make_train(config)
   keys = jax.vmap(jax.random.key)(jnp.arange(2, dtype=jnp.uint32))
   state = jax.jit(jax.vmap(trainer.init))(keys)

@@ -19,9 +19,11 @@ from roma_jax import checkpoint, train
 from roma_jax import replay as rb
 from roma_jax.agent import learner
 
+# slot_buckets=1: every update at all slots, one compile of the update instead of four (the
+# widths are tested in tests/test_equality.py and, with the recorded metrics, test_regression).
 TINY = train.TrainConfig(task="make_coffee_nt", agent="roma", num_envs=2, collect_steps=16,
                          updates_per_collect=4, batch_size=8, replay_capacity=256,
-                         eval_every=32, eval_frames=32, total_steps=64)
+                         eval_every=32, eval_frames=32, total_steps=64, slot_buckets=1)
 
 
 @pytest.fixture(scope="module")
