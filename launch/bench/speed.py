@@ -39,7 +39,7 @@ from absl import app
 from absl import flags
 
 from launch import _machine
-from launch.bench import common
+from launch.bench import batches, common
 from launch.bench.common import FLAGS, write
 
 flags.DEFINE_list("agents", ["roma", "rodqn", "gt"], "Agents of the speed suite.")
@@ -195,24 +195,6 @@ def figures(config, setup: dict, times: dict, peak: float) -> dict:
                   evaluation=num_evals * med["eval"]))
 
 
-def fixed_batch(agent: str, setting: str):
-  """(config, trainer, state, batch): one collection into the replay and a prioritized
-  n-step batch drawn from it, as the update loop draws them (torch_peer's batch)."""
-  import jax
-  from roma_jax import config as config_lib
-  from roma_jax import replay as rb
-  from roma_jax import train
-  config = config_lib.make_config(setting, agent=agent, task=FLAGS.task)
-  trainer = train.make_train(config)
-  filler = train.make_train(config.replace(updates_per_collect=1))
-  state = jax.jit(filler.init)(jax.random.key(FLAGS.seed))
-  state, _ = jax.jit(filler.train_step)(state)
-  batch, _ = jax.jit(rb.replay_sample_prioritized, static_argnums=(2, 4, 5))(
-      state.buffer, jax.random.fold_in(jax.random.key(FLAGS.seed), 2), config.batch_size,
-      train.importance_exponent_at(config, state.env_steps), config.n_step, config.gamma)
-  return config, trainer, state, batch
-
-
 def speed_setting() -> str:
   """--setting if given, else the default setting (the shared flag's default is another
   suite's)."""
@@ -279,7 +261,9 @@ def appearance_budget() -> dict:
   import jax
   import jax.numpy as jnp
   from roma_jax.agent import learner, networks, objectives
-  config, trainer, _, batch_8 = fixed_batch("roma", speed_setting())
+  from roma_jax import config as config_lib
+  config = config_lib.make_config(speed_setting(), agent="roma", task=FLAGS.task)
+  trainer, _, batch_8 = batches.replay_batch(config, FLAGS.seed)
 
   def upsample(batch):
     up = lambda o: o.replace(patches=jnp.repeat(jnp.repeat(o.patches, 2, axis=2), 2, axis=3))

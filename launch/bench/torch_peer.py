@@ -44,6 +44,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from launch.bench import batches
 from roma_jax import config as config_lib
 from roma_jax import replay as rb
 from roma_jax import train
@@ -636,18 +637,7 @@ def make_fixed_batch(agent: str = "roma", task: str = "toast_bread", seed: int =
   setting's own (updates_per_collect as set); its gradient_step is the same function.
   """
   config = config_lib.make_config(setting, agent=agent, task=task, **overrides)
-  trainer = train.make_train(config)
-  filler = train.make_train(config.replace(updates_per_collect=1))
-  state = jax.jit(filler.init)(jax.random.key(seed))
-  state, _ = jax.jit(filler.train_step)(state)
-  k_sample = jax.random.fold_in(jax.random.key(seed), 2)
-  exponent = train.importance_exponent_at(config, state.env_steps)
-  if config.prioritized_replay:
-    batch, _ = jax.jit(rb.replay_sample_prioritized, static_argnums=(2, 4, 5))(
-        state.buffer, k_sample, config.batch_size, exponent, config.n_step, config.gamma)
-  else:
-    batch = jax.jit(rb.replay_sample, static_argnums=(2, 3, 4))(
-        state.buffer, k_sample, config.batch_size, config.n_step, config.gamma)
+  trainer, state, batch = batches.replay_batch(config, seed)
   negatives = jax_negatives(trainer, state.params, batch, loss_key(seed))
   return FixedBatch(config, trainer, state.params, state.target_params, state.opt_state,
                     batch, negatives)
