@@ -22,7 +22,7 @@ from roma_jax.env import objects as O
 from roma_jax.env import tasks
 from roma_jax.env.objects import Interaction as I
 from roma_jax.env.objects import Nav
-from roma_jax.env.types import NUM_GT_FEATURES, PITCHES, EnvConfig, get_preset
+from roma_jax.env.types import NUM_GT_FEATURES, PITCHES, EnvConfig, ObjectTable, get_preset
 
 N_MAX = PIXEL_CONFIG.max_visible
 PITCH0 = PITCHES.index(0)
@@ -559,3 +559,110 @@ def test_layout_scales_with_the_cell_size(cell_size):
     np.testing.assert_array_equal(got["base_pos"][:, 2], ref["base_pos"][:, 2])
     cells = lambda t, cs: np.floor(t["base_pos"][loose, :2] / cs).astype(int)
     np.testing.assert_array_equal(cells(got, cell_size), cells(ref, ref_size), err_msg=name)
+
+
+# ------------------------------------------------- positions inside receptacles (issue 66)
+def _table_positions(config, table):
+  o = ObjectTable(**{k: jnp.asarray(v) for k, v in table.items()})
+  return np.asarray(core.world_positions(config, o, jnp.array([5, 5]), jnp.int32(0))[0])
+
+
+def test_toast_breads_slices_are_spread_but_close():
+  table, _, names = generator.build_object_table(tasks.get_task("toast_bread"),
+                                                 SYM_CONFIG.num_objects, SYM_CONFIG.cell_size)
+  pos = _table_positions(SYM_CONFIG, table)
+  mine = table["slice_of"] == names["Bread"]
+  assert mine.sum() == 5 and table["alive"][mine].all()   # D.2: BreadSliced 5
+  p = pos[mine]
+  gaps = np.linalg.norm(p[:, None, :2] - p[None, :, :2], axis=-1)[np.triu_indices(5, 1)]
+  assert gaps.min() > 0.01, gaps   # no two slices at one point
+  assert np.linalg.norm(p[:, :2] - pos[names["Bread"], :2], axis=1).max() < 0.05
+
+
+def _top(parent):
+  top = np.arange(parent.size)
+  for _ in range(4):
+    top = np.where(parent[top] >= 0, parent[top], top)
+  return top
+
+
+@pytest.mark.parametrize("randomize", [False, True])
+def test_every_object_sits_in_its_fixtures_cell(randomize):
+  """Fixed layouts and randomised ones: what starts in a receptacle (dead slice slots
+  included) lies in the cell of the fixture at the bottom of its chain."""
+  names = tasks.TASK_NAMES if not randomize else ("toast_bread", "make_salad", "cook_potato")
+  for name in names:
+    params = params_for(name, SYM_CONFIG, randomize)
+    for seed in range(3 if randomize else 1):
+      o = jax.device_get(core.reset(SYM_CONFIG, jax.random.key(seed), params)[0].objects)
+      pos = np.asarray(core.world_positions(SYM_CONFIG, o, jnp.array([5, 5]), 0)[0])
+      parent = np.asarray(o.parent)
+      real = np.asarray(o.alive) | (np.asarray(o.slice_of) >= 0)
+      cell = np.floor(pos[:, :2] / SYM_CONFIG.cell_size)
+      bad = real & (parent >= 0) & np.any(cell != cell[_top(parent)], axis=1)
+      assert not bad.any(), (name, seed, np.nonzero(bad)[0])
+
+
+@pytest.mark.parametrize("cell_size", [0.25, 0.4])
+def test_any_nesting_stays_in_the_fixtures_cell(cell_size):
+  """Offsets add up along a chain (fixture -> plate/pot -> food); the worst chain any
+  Put can build, per axis, stays within half a cell of the fixture's cell centre."""
+  half = cell_size / 2
+  for name in tasks.TASK_NAMES:
+    t, _, _ = generator.build_object_table(tasks.get_task(name), 40, cell_size)
+    real = t["alive"] | (t["slice_of"] >= 0)
+    typ, off = t["obj_type"], np.abs(t["offset"])
+    widest = lambda accepts: np.max(off[real & accepts[typ]], axis=0, initial=0.0)
+    for f in np.nonzero(real & (t["parent"] == -1) & O.RECEPTACLE_MASK[typ])[0]:
+      centre = (np.floor(t["base_pos"][f, :2] / cell_size) + 0.5) * cell_size
+      reach = np.abs(t["base_pos"][f, :2] - centre) + widest(O.ACCEPTS[typ[f]])
+      for c in np.nonzero(real & O.ACCEPTS[typ[f]][typ] & O.RECEPTACLE_MASK[typ])[0]:
+        reach = np.maximum(reach, np.abs(t["base_pos"][f, :2] - centre) + off[c]
+                           + widest(O.ACCEPTS[typ[c]]))
+      assert (reach < half).all(), (name, O.ObjType(typ[f]).name, reach, half)
+
+
+def _d2(*singles, **counts):
+  return {**{n: 1 for n in singles}, **counts}
+
+
+# Paper App. D.2's "Interactable Object Types" per task (docs/environment.md, "D.2 counts").
+_BASE = ("DiningTable", "Microwave", "CoffeeMachine", "Fridge", "Egg", "Cup", "Pot", "Knife")
+D2_COUNTS = {
+    "make_coffee": _d2(*_BASE, "Plate", "Bread", "Pan", "Tomato", "Mug"),
+    "clean_bowl": _d2(*_BASE, "Sink", "Bread", "SinkBasin", "Tomato", "DishSponge", "Bowl",
+                      CounterTop=3, Faucet=2),
+    "tomato_in_garbage": _d2(*_BASE, "Plate", "Bread", "GarbageCan", "Pan", "Tomato"),
+    "lettuce_in_fridge": _d2(*_BASE, "Plate", "Bread", "Pan", "Tomato", "Lettuce"),
+    "slice_bread": _d2(*_BASE, "Plate", "Bread", "Pan", "Tomato", CounterTop=3),
+    "slice_lettuce_tomato": _d2(*_BASE, "Plate", "Bread", "Spatula", "Pan", "Tomato", "Lettuce",
+                                CounterTop=3),
+    "slice_lettuce_apple_potato": _d2(*_BASE, "Plate", "Bread", "Potato", "Pan", "Tomato",
+                                      "Lettuce", "Apple", CounterTop=3),
+    "cook_potato": _d2(*_BASE, "Plate", "Bread", "Potato", "Pan", "Tomato", StoveBurner=4,
+                       StoveKnob=4),
+    "fill_cup": _d2(*_BASE, "Sink", "Bread", "SinkBasin", "Pan", "Tomato", CounterTop=3,
+                    Faucet=2),
+    "toast_bread": _d2(*_BASE, "Pan", "Tomato", "Toaster", BreadSliced=5, CounterTop=3, Bread=2),
+    "apple_on_plate_table": _d2(*_BASE, "Plate", "Bread", "Spatula", "Pan", "Apple",
+                                CounterTop=3),
+    "make_salad": _d2(*_BASE, "Plate", "Spatula", "Pan", "Tomato", "Lettuce", TomatoSliced=7,
+                      LettuceSliced=7, CounterTop=3, Bread=2),
+}
+# Where ours differs, and why (docs/environment.md): 7 + 7 slices need 38 table rows.
+D2_DIFFERENCES = {"make_salad": {"TomatoSliced": 3, "LettuceSliced": 3}}
+
+
+@pytest.mark.parametrize("name", tasks.TASK_NAMES)
+def test_object_counts_are_d2s(name):
+  """Objects at start, a sliced source counted as D.2 counts it (make_salad lists Tomato 1
+  beside TomatoSliced 7): D.2's counts but for the differences recorded."""
+  base = next(b for b in D2_COUNTS if name == b or name.startswith(b + "_"))
+  t, _, _ = generator.build_object_table(tasks.get_task(name), SYM_CONFIG.num_objects,
+                                         SYM_CONFIG.cell_size)
+  sources = set(t["slice_of"][t["alive"] & (t["slice_of"] >= 0)].tolist())
+  got = {}
+  for i, typ in enumerate(t["obj_type"]):
+    if t["alive"][i] or i in sources:
+      got[O.ObjType(typ).name] = got.get(O.ObjType(typ).name, 0) + 1
+  assert got == D2_COUNTS[base] | D2_DIFFERENCES.get(base, {})

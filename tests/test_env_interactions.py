@@ -176,7 +176,7 @@ CASES = [
     Case("toaster_off", "toast_bread", ((I.ToggleOn, "Toaster"),), I.ToggleOff, "Toaster",
          True, field_is("Toaster", "is_on", False, before_value=True)),
     Case("toaster_off_when_off", "toast_bread", (), I.ToggleOff, "Toaster", False),
-    Case("toggle_non_toggleable", "toast_bread", (), I.ToggleOn, "Plate", False),
+    Case("toggle_non_toggleable", "toast_bread", (), I.ToggleOn, "Egg", False),
     # ---- sink
     Case("fill_outside_sink", "fill_cup", (), I.Fill, "Cup", False),
     Case("fill_in_basin", "fill_cup", ((I.Pickup, "Cup"), (I.Put, "SinkBasin")), I.Fill,
@@ -189,6 +189,9 @@ CASES = [
          I.ToggleOn, "Faucet", True,
          all_of(field_is("Bowl", "dirty", False, before_value=True),
                 field_is("Faucet", "is_on", True), success_is(True))),
+    Case("second_faucet_cleans_bowl", "clean_bowl", ((I.Pickup, "Bowl"), (I.Put, "SinkBasin")),
+         I.ToggleOn, "Faucet1", True,
+         all_of(field_is("Bowl", "dirty", False, before_value=True), success_is(True))),
     Case("faucet_bowl_elsewhere", "clean_bowl", (), I.ToggleOn, "Faucet", True,
          all_of(field_is("Bowl", "dirty", True), success_is(False))),
     # ---- stove
@@ -197,10 +200,18 @@ CASES = [
          all_of(cooked("Potato"), field_is("StoveKnob0", "is_on", True), success_is(True))),
     Case("other_knob_does_not_cook", "cook_potato", ((I.Pickup, "Potato"), (I.Put, "Pot")),
          I.ToggleOn, "StoveKnob1", True, all_of(not_cooked("Potato"), success_is(False))),
+    # The microwave cooks, but D.2's task is "Cook Potato on Stove" (issue 66).
     Case("microwave_cooks_when_closed", "cook_potato",
          ((I.Pickup, "Potato"), (I.Open, "Microwave"), (I.Put, "Microwave"),
           (I.Close, "Microwave")), I.ToggleOn, "Microwave", True,
-         all_of(cooked("Potato"), success_is(True))),
+         all_of(cooked("Potato"), success_is(False))),
+    Case("pan_on_lit_burner_cooks_not_success", "cook_potato",
+         ((I.Pickup, "Potato"), (I.Put, "Pan")), I.ToggleOn, "StoveKnob3", True,
+         all_of(cooked("Potato"), success_is(False))),
+    Case("sliced_potato_in_pot_on_stove", "cook_potato",
+         ((I.Pickup, "Knife"), (I.Slice, "Potato"), (I.Put, "DiningTable"),
+          (I.Pickup, first_of(T.PotatoSliced)), (I.Put, "Pot")), I.ToggleOn, "StoveKnob0",
+         True, all_of(cooked(first_of(T.PotatoSliced)), success_is(True))),
     Case("microwave_open_does_not_cook", "cook_potato",
          ((I.Pickup, "Potato"), (I.Open, "Microwave"), (I.Put, "Microwave")), I.ToggleOn,
          "Microwave", True, all_of(not_cooked("Potato"), success_is(False))),
@@ -379,3 +390,36 @@ def test_carrying_a_plate_carries_its_contents():
   assert bool(ts.success) and bool(ts.terminated)
   assert int(k.state.objects.parent[plate]) == k.idx("DiningTable")
   assert int(k.state.objects.parent[apple]) == plate
+
+
+def test_contents_sit_at_their_receptacle_plus_their_own_offset():
+  """Issue 66: an object in a receptacle is at the receptacle's position + its OWN offset
+  + the receptacle type's inner height, so contents spread and a plate's offset is not
+  applied again to what is on it: on a counter, and on a plate in the fridge."""
+  k = Kitchen("apple_on_plate_table")
+  apple, plate, counter, fridge = (k.idx(n) for n in ("Apple", "Plate", "CounterTop0",
+                                                      "Fridge"))
+  o = o_of(k.state)
+  assert int(o.parent[plate]) == counter
+  off = np.concatenate([np.asarray(o.offset), np.zeros((o.offset.shape[0], 1))], 1)
+  assert not np.allclose(off[apple], off[plate]) and np.abs(off[plate]).max() > 0
+  dz = lambda i: np.array([0.0, 0.0, O.INNER_DZ[int(o.obj_type[i])]])
+
+  def pos():
+    return np.asarray(core.world_positions(PIXEL_CONFIG, k.state.objects, k.state.agent_cell,
+                                           k.state.yaw)[0])
+
+  p = pos()
+  np.testing.assert_allclose(p[plate], p[counter] + off[plate] + dz(counter), atol=1e-6)
+  k.interact(I.Pickup, "Apple", expect_ok=True)
+  k.interact(I.Put, "Plate", expect_ok=True)
+  p = pos()
+  np.testing.assert_allclose(p[apple], p[plate] + off[apple] + dz(plate), atol=1e-6)
+  k.interact(I.Pickup, "Plate", expect_ok=True)
+  k.interact(I.Open, "Fridge", expect_ok=True)
+  k.interact(I.Put, "Fridge", expect_ok=True)
+  assert int(k.state.objects.parent[plate]) == fridge
+  p = pos()
+  np.testing.assert_allclose(p[plate], p[fridge] + off[plate] + dz(fridge), atol=1e-6)
+  np.testing.assert_allclose(p[apple], p[fridge] + off[plate] + dz(fridge) + off[apple]
+                             + dz(plate), atol=1e-6)

@@ -53,9 +53,11 @@ def world_positions(config: EnvConfig, o: ObjectTable, agent_cell, yaw):
   has_par = (o.parent >= 0)[:, None]
   is_held = (o.parent == HELD)[:, None]
   closed = (_tbl(O.OPENABLE_MASK)[o.obj_type] & ~o.is_open).astype(jnp.float32)
-  # Per-object constants of the recursion, gathered once: (offset x, y, dz, closed).
-  step_const = jnp.concatenate([o.offset, _tbl(O.INNER_DZ)[o.obj_type][:, None],
-                                closed[:, None]], axis=1)[par]
+  # Per-object constants of the recursion: the object's OWN offset, its receptacle's
+  # inner height and closed flag (one gather by parent): contents of one receptacle
+  # spread, and a plate's offset moves the plate, not again what is on it.
+  up_const = jnp.stack([_tbl(O.INNER_DZ)[o.obj_type], closed], axis=1)[par]
+  step_const = jnp.concatenate([o.offset, up_const], axis=1)
   own = jnp.where(is_held, hand + jnp.concatenate([0.3 * o.offset, jnp.zeros((n, 1))], 1),
                   o.base_pos)
   # carry = (x, y, z, held_chain, hidden); one stacked gather per nesting level.
@@ -258,7 +260,8 @@ def _randomize(o: ObjectTable, params: EnvParams, k_perm, k_face) -> ObjectTable
   facing = jnp.where(mv, jax.random.randint(k_face, mv.shape, 0, 4), o.facing)
   src = jnp.maximum(o.slice_of, 0)
   is_slice = (o.slice_of >= 0) & mv[src]
-  base = jnp.where(is_slice[:, None], base[src] + 0.3 * (off3 - off3[src]), base)
+  # The generator spreads slices from their source by their offsets' difference; keep it.
+  base = jnp.where(is_slice[:, None], base[src] + (off3 - off3[src]), base)
   parent = jnp.where(is_slice, parent[src], parent)
   surface = jnp.where(is_slice, surface[src], surface)
   return o.replace(base_pos=base, parent=parent, surface=surface, facing=facing)

@@ -31,7 +31,25 @@ def _spot_surface(cell: Cell) -> tuple[float, float]:
 
 
 def _item_offset(i: int) -> tuple[float, float]:
+  """Spread of a loose object within its counter cell (layout units, up to 0.1)."""
   return (((i * 7) % 5 - 2) * 0.05, ((i * 3) % 5 - 2) * 0.05)
+
+
+# Inside a receptacle an object sits at its receptacle's position plus its own offset
+# (core.world_positions), and offsets add up along a chain (burner -> pot -> potato slice).
+# Half the loose spread, pots and pans centred on what holds them, and slices within 3 cm
+# of their source keep every chain inside the fixture's cell: at 0.25 m cells the worst, a
+# slice in a pot on a burner 6 cm off centre, reaches 0.115 of the 0.125 m half cell
+# (tests/test_env_core.py checks the bound).
+INNER_SPREAD = 0.5
+CENTRED = (O.ObjType.Pot, O.ObjType.Pan)
+SLICE_SPREAD = 0.3  # times _item_offset, in metres: a slice's own size, not scaled
+
+
+def _inner_offset(t, loose: tuple[float, float]) -> tuple[float, float]:
+  if t in CENTRED:
+    return (0.0, 0.0)
+  return (INNER_SPREAD * loose[0], INNER_SPREAD * loose[1])
 
 
 def build_object_table(spec: tasks.TaskSpec, capacity: int, cell_size: float):
@@ -72,7 +90,8 @@ def build_object_table(spec: tasks.TaskSpec, capacity: int, cell_size: float):
 
   for it in spec.items:
     i = len(rows)
-    off = scaled(it.offset if it.offset is not None else _item_offset(i))
+    loose = scaled(it.offset if it.offset is not None else _item_offset(i))
+    off = _inner_offset(it.obj_type, loose)
     facing = (i * 3) % 4
     if isinstance(it.where, str):
       parent = names[it.where]
@@ -83,24 +102,31 @@ def build_object_table(spec: tasks.TaskSpec, capacity: int, cell_size: float):
       z, shade = _spot_surface(it.where)
       x, y = kitchen.cell_center(*it.where, cell_size)
       parent = names[host] if host in names else NO_PARENT
-      add(it.name, it.obj_type, (x + off[0], y + off[1], z), off, facing, shade, parent,
+      # On a counter or the table it sits at host + off (base_pos unused); loose, at its
+      # loose spread (the layout before issue 66).
+      add(it.name, it.obj_type, (x + loose[0], y + loose[1], z), off, facing, shade, parent,
           dirty=it.dirty, movable=spot is not None)
     if it.pre_sliced and it.obj_type not in O.SLICEABLE:
       raise ValueError(f"{it.name} is not sliceable")
+    if it.num_slices is not None and not it.pre_sliced:
+      raise ValueError(f"{it.name}: num_slices is for pre-sliced items")
 
   # Pre-allocated slice slots for every sliceable object (challenge B: slicing adds objects).
   for src in range(len(rows)):
     t = O.ObjType(rows[src]["obj_type"])
     if t in O.SLICEABLE:
       slice_type, count = O.SLICEABLE[t]
-      pre = any(it.pre_sliced and names.get(it.name) == src for it in spec.items)
+      item = next((it for it in spec.items if names.get(it.name) == src), None)
+      pre = item is not None and item.pre_sliced
+      if pre and item.num_slices is not None:
+        count = item.num_slices
       for k in range(count):
         j = len(rows)
-        dx, dy = _item_offset(j)  # 0.3 * this: a slice's own size, not scaled with the cell
+        dx, dy = SLICE_SPREAD * np.array(_item_offset(j))
         base = rows[src]["base_pos"]
         so = rows[src]["offset"]
-        add(None, slice_type, (base[0] + 0.3 * dx, base[1] + 0.3 * dy, base[2]),
-            (so[0] + 0.3 * dx, so[1] + 0.3 * dy), (rows[src]["facing"] + k) % 4,
+        add(None, slice_type, (base[0] + dx, base[1] + dy, base[2]),
+            (so[0] + dx, so[1] + dy), (rows[src]["facing"] + k) % 4,
             rows[src]["surface"],
             rows[src]["parent"], alive=pre, sliced=True, slice_of=src)
       if pre:

@@ -34,6 +34,8 @@ FIXTURES = {
     "Sink": (T.Sink, (2, 10), 0.85, (0.05, 0.0), None),
     "SinkBasin": (T.SinkBasin, (2, 10), 0.82, (-0.05, 0.0), None),
     "Faucet": (T.Faucet, (2, 10), 1.05, (0.18, 0.0), "SinkBasin"),
+    # D.2 lists 2 faucets for clean_bowl and fill_cup; the second serves the same basin.
+    "Faucet1": (T.Faucet, (2, 10), 1.05, (0.18, 0.15), "SinkBasin"),
     "DiningTable": (T.DiningTable, (5, 6), 0.75, (0.0, 0.0), None),
     "GarbageCan": (T.GarbageCan, (4, 0), 0.2, (0.0, 0.0), None),
     **{f"StoveBurner{i}": (T.StoveBurner, (6 + i // 2, 10), 0.92,
@@ -42,7 +44,7 @@ FIXTURES = {
                          (-0.22, -0.12 + 0.24 * (i % 2)), f"StoveBurner{i}") for i in range(4)},
 }
 STOVE = [f"StoveBurner{i}" for i in range(4)] + [f"StoveKnob{i}" for i in range(4)]
-SINK = ["Faucet", "Sink", "SinkBasin"]
+SINK = ["Faucet", "Faucet1", "Sink", "SinkBasin"]
 COUNTERS = ["CounterTop0", "CounterTop1", "CounterTop2"]
 APPLIANCES = ["DiningTable", "Microwave", "CoffeeMachine", "Fridge"]
 STOVE_TOP = {"pot": ((6, 10), (0.05, -0.12)), "pan": ((7, 10), (0.05, 0.12))}
@@ -57,6 +59,7 @@ class Item:
   where: Union[Cell, str]        # a surface cell, or the name of the receptacle it starts in
   dirty: bool = False
   pre_sliced: bool = False       # starts as its slices (e.g. toast_bread's bread)
+  num_slices: Optional[int] = None  # a pre-sliced item's slices (None: objects.SLICEABLE's)
   offset: Optional[tuple[float, float]] = None
 
 
@@ -135,9 +138,12 @@ _TASK_LIST = [
              tuple(COUNTERS + SINK + APPLIANCES),
              _common("Bread", "Egg", "Cup", "Pot", "Pan", "Tomato", "Knife", Cup=(5, 6)),
              ((I.Pickup, "Cup"), (I.Put, "SinkBasin"), (I.Fill, "Cup"))),
+    # D.2: BreadSliced 5 and Bread 2 (the sliced loaf and a whole one), no plate.
     TaskSpec("toast_bread", "Put a bread slice in the toaster and turn it on.", "A, C",
              tuple(COUNTERS + APPLIANCES + ["Toaster"]),
-             _replace(_common(*DISTRACT, Bread=(10, 5)), Bread=dict(pre_sliced=True))
+             _replace(_common("Bread", "Egg", "Cup", "Pot", "Pan", "Tomato", "Knife",
+                              Bread=(10, 5)),
+                      Bread=dict(pre_sliced=True, num_slices=5))
              + (Item("Bread2", T.Bread, (1, 10)),),
              ((I.Pickup, T.BreadSliced), (I.Put, "Toaster"), (I.ToggleOn, "Toaster"))),
     TaskSpec("apple_on_plate_table", "Put the apple on the plate, then the plate on the table.",
@@ -150,7 +156,8 @@ _TASK_LIST = [
              tuple(COUNTERS + APPLIANCES),
              _replace(_common(*DISTRACT, "Spatula", "Lettuce", Plate=(5, 6), Tomato=(5, 6),
                               Lettuce=(5, 6)),
-                      Tomato=dict(pre_sliced=True), Lettuce=dict(pre_sliced=True)),
+                      Tomato=dict(pre_sliced=True), Lettuce=dict(pre_sliced=True))
+             + (Item("Bread2", T.Bread, (1, 10)),),   # D.2: Bread 2
              ((I.Pickup, T.TomatoSliced), (I.Put, "Plate"), (I.Pickup, T.LettuceSliced),
               (I.Put, "Plate"))),
 ]
@@ -250,6 +257,24 @@ def _apple_plate_table(o: ObjectTable):
   return _any(apple_on_plate & plate_on_table)
 
 
+def _cooked_on_stove(o: ObjectTable):
+  """A cooked (whole or sliced) potato in a Pot on a burner whose knob is on.
+
+  D.2's task is "Cook Potato on Stove" (Put Potato in Pot, Turn on Stove Knob). The pot
+  is its named task object and the pan a distractor, so a pan does not count; nor does
+  the microwave, although THOR's isCooked (and ours) turns true there too.
+  """
+  n = o.alive.shape[0]
+  knob_on = o.alive & (o.obj_type == T.StoveKnob) & o.is_on & (o.controls >= 0)
+  lit = jnp.any(knob_on[:, None] & (o.controls[:, None] == jnp.arange(n)[None, :]), axis=0)
+  pot = jnp.maximum(o.parent, 0)
+  burner = jnp.maximum(o.parent[pot], 0)
+  on_stove = ((o.parent >= 0) & (o.obj_type[pot] == T.Pot) & (o.parent[pot] >= 0)
+              & (o.obj_type[burner] == T.StoveBurner) & lit[burner])
+  potato = _of(o, T.Potato) | _of(o, T.PotatoSliced)
+  return _any(potato & o.cooked & on_stove)
+
+
 PREDICATES: dict[str, Callable[[ObjectTable], jnp.ndarray]] = {
     "make_coffee": lambda o: _any(_of(o, T.Mug) & (o.liquid == O.LIQUID_COFFEE)),
     "clean_bowl": lambda o: _any(_of(o, T.Bowl) & ~o.dirty),
@@ -260,7 +285,7 @@ PREDICATES: dict[str, Callable[[ObjectTable], jnp.ndarray]] = {
     "slice_lettuce_apple_potato": lambda o: (_any(_of(o, T.LettuceSliced))
                                              & _any(_of(o, T.AppleSliced))
                                              & _any(_of(o, T.PotatoSliced))),
-    "cook_potato": lambda o: _any((_of(o, T.Potato) | _of(o, T.PotatoSliced)) & o.cooked),
+    "cook_potato": _cooked_on_stove,
     "fill_cup": lambda o: _any(_of(o, T.Cup) & (o.liquid == O.LIQUID_WATER)),
     "toast_bread": lambda o: _any(_of(o, T.BreadSliced) & o.cooked),
     "apple_on_plate_table": _apple_plate_table,
