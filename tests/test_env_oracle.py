@@ -136,3 +136,22 @@ def test_randomize_changes_placements(name):
   # And not the task's fixed layout either.
   fixed = np.asarray(params.init_objects.base_pos)[movable]
   assert sum(not np.allclose(np.asarray(o.base_pos)[movable], fixed) for o in objs) >= 3
+
+
+def test_reach_cells_agree_with_the_oracles_poses():
+  """oracle.reach_cells (docs/environment.md, "Reach"): every pose the oracle finds for an
+  object is on a reach cell, and cook_potato can be solved from a cell without a step."""
+  from roma_jax.env import generator, kitchen
+  params = params_for("cook_potato", SYM_CONFIG, False)
+  state, _ = core.reset(SYM_CONFIG, jax.random.key(0), params)
+  names = generator.object_names("cook_potato", SYM_CONFIG.num_objects)
+  reach = jax.jit(lambda t: oracle.reach_cells(SYM_CONFIG, params, state, t))
+  poses = jax.jit(lambda t: oracle.interaction_poses(SYM_CONFIG, params, state, t))
+  every = np.array(params.walkable).reshape(-1)
+  for name in ("Potato", "Pot", "StoveKnob0"):
+    cells = np.asarray(reach(names[name]))
+    p = jax.device_get(poses(names[name]))
+    flat = p["cell"][:, 0] * kitchen.W + p["cell"][:, 1]
+    assert p["ok"].any() and cells[flat[p["ok"]]].all(), name
+    every &= cells
+  assert every.any()

@@ -58,6 +58,24 @@ def interaction_poses(config: EnvConfig, params: EnvParams, state: EnvState, tar
   return dict(cell=cells, yaw=yaws, pitch=pitch, ok=ok, slot=slot)
 
 
+def reach_cells(config: EnvConfig, params: EnvParams, state: EnvState, target) -> jax.Array:
+  """bool [H*W]: floor cells from which `target` is interactable from some yaw and pitch
+  (shown in one of the N_max slots and within the interaction distance)."""
+  n = kitchen.H * kitchen.W
+  cells = jnp.asarray(_CELL_XY[:, ::-1], jnp.int32)            # (row, col) per flat cell
+  cell = jnp.repeat(cells, 4 * len(PITCHES), axis=0)
+  yaw = jnp.tile(jnp.repeat(jnp.arange(4, dtype=jnp.int32), len(PITCHES)), n)
+  pitch = jnp.tile(jnp.arange(len(PITCHES), dtype=jnp.int32), 4 * n)
+
+  def check(c, y, p):
+    vis = core.visibility(config, params, state.objects, c, y, p)
+    idx, mask, dist = core._select_visible(config, vis)
+    return jnp.any(mask & (idx == target) & (dist <= config.interact_distance))
+
+  ok = jax.vmap(check)(cell, yaw, pitch).reshape(n, 4 * len(PITCHES))
+  return jnp.any(ok, axis=1) & params.walkable.reshape(-1)
+
+
 def _best_pose(params: EnvParams, state: EnvState, poses):
   here = state.agent_cell[0] * kitchen.W + state.agent_cell[1]
   there = poses["cell"][:, 0] * kitchen.W + poses["cell"][:, 1]
