@@ -133,6 +133,8 @@ NETWORK_PRESETS = {
         ego_convs=((32, 8, 4), (64, 4, 2), (64, 3, 1)),
         conv_padding="VALID", loc_hidden=256, obj_dim=512, key_dim=64, ego_dim=512,
         loc_dim=256, q_hidden=256, q_layers=2, model_hidden=256, action_dim=64),
+    # The cpu sizes on the varied appearance's 16x16 patches (env preset `varied`).
+    "varied": NetworkConfig(patch_convs=(), ego_convs=()),
 }
 
 

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from roma_jax.env import appearance
 from roma_jax.env import kitchen
 from roma_jax.env import objects as O
 from roma_jax.env import render
@@ -17,7 +18,7 @@ from roma_jax.env import tasks
 from roma_jax.env.jax_utils import first_true
 from roma_jax.env.objects import Interaction as I
 from roma_jax.env.objects import ObjType as T
-from roma_jax.env.types import (EnvConfig, EnvParams, EnvState, HELD, NO_PARENT,
+from roma_jax.env.types import (EnvConfig, EnvParams, EnvState, HELD, LOOK_DIM, NO_PARENT,
                                 Observation, ObjectTable, PITCHES, ResetCache, TimeStep)
 
 _DIRS = jnp.asarray(kitchen.DIRS)
@@ -129,9 +130,11 @@ def _object_rows(o: ObjectTable, vis) -> jnp.ndarray:
       vis["ang_h"], vis["elev"], f(vis["held_chain"])], axis=1)
 
 
-def observe(config: EnvConfig, params: EnvParams, state: EnvState):
+def observe(config: EnvConfig, params: EnvParams, state: EnvState, key=None):
   """Observation for `state`; also returns the visible slots (stored in the state so
-  that the next action's slot refers to what the agent saw)."""
+  that the next action's slot refers to what the agent saw). `key` draws the varied
+  appearance's per-step variation (unused by legacy); None derives one from the step
+  count, for callers without a key (teleport, analysis)."""
   o = state.objects
   vis = visibility(config, params, o, state.agent_cell, state.yaw, state.pitch)
   idx, mask, dist = _select_visible(config, vis)
@@ -149,9 +152,15 @@ def observe(config: EnvConfig, params: EnvParams, state: EnvState):
   ego = patches = None
   if config.pixels:
     info = _slot_info(config, o, table, rows, vis, j, mask, dist)
-    patches = render.render_patches(config, params.assets, info)
-    ego = render.render_ego(config, params.assets,
-                            pose_index(state.agent_cell, state.yaw, state.pitch), info)
+    pose = pose_index(state.agent_cell, state.yaw, state.pitch)
+    if config.appearance == "varied":
+      if key is None:
+        key = jax.random.fold_in(jax.random.key(66), state.step_count)
+      info = _varied_info(config, state, info, rows, j, mask, key)
+      patches = appearance.render_patches(config, info)
+    else:
+      patches = render.render_patches(config, params.assets, info)
+    ego = render.render_ego(config, params.assets, pose, info)
   obs = Observation(ego=ego, patches=patches, patch_mask=mask, loc=loc, gt_features=gt,
                     object_index=idx)
   return obs, idx, mask, dist
@@ -185,6 +194,7 @@ def _slot_info(config, o: ObjectTable, table, rows, vis, j, mask, dist):
                  0.5 - (col("elev") - vis["pitch_deg"]) / config.vfov_deg)
   rad = jnp.where(picked, HELD_SCREEN[2], jnp.maximum(rad, 0.04))
   return dict(type=typ, view=view, dist=dist, surface=surface, cooked=col("cooked") > 0,
+              child_index=first_true(children, axis=1), parent=parent, picked=picked,
               dirty=col("dirty") > 0, sliced=col("sliced") > 0,
               liquid=col("liquid").astype(jnp.int32), open=is_open, on=col("on") > 0,
               child_type=jnp.where(has_child, child[:, _C["type"]].astype(jnp.int32), -1),
@@ -192,8 +202,78 @@ def _slot_info(config, o: ObjectTable, table, rows, vis, j, mask, dist):
               screen_x=sx, screen_y=sy, screen_r=rad)
 
 
+def _varied_info(config: EnvConfig, state: EnvState, info: dict, rows, j, mask, key):
+  """The varied appearance's per-slot parameters (roma_jax.env.appearance).
+
+  Gathers are slow on XLA:CPU: the look travels as one stacked gather (rows of
+  `state.look` per slot, its shade for the first content and the parent), and the
+  occluder is picked with a one-hot sum."""
+  col = lambda name: rows[:, _C[name]]
+  o = state.objects
+  n_obj = o.alive.shape[0]
+  shade = state.look[:, 0]
+  # Per object: its look and the shades of its parent and first content, one gather.
+  # Picks are gathers, not one-hot sums: XLA:CPU's YNN fusion joins a masked sum (or
+  # a dot) to the broadcasts of its consumers and writes them out per pixel (4x the
+  # step time).
+  holds = (o.parent[None, :] == jnp.arange(n_obj)[:, None]) & o.alive[None, :]
+  child_shade = shade[first_true(holds, axis=1)]
+  parent_shade = shade[jnp.maximum(o.parent, 0)]
+  per_obj = jnp.concatenate([state.look, child_shade[:, None], parent_shade[:, None]], 1)
+  mine = per_obj[j]                                              # [N_max, LOOK_DIM + 2]
+  picked = info["picked"]
+  # Viewing angle: compass direction from the object to the eye against the object's
+  # own yaw (its facing plus this episode's continuous jitter); a held object faces you.
+  x0, y0 = agent_xy(config, state.agent_cell)
+  to_eye = jnp.degrees(jnp.arctan2(x0 - col("x"), -(y0 - col("y"))))
+  yaw = 90.0 * col("facing") + mine[:, 3]
+  view_deg = jnp.where(picked, mine[:, 3] * 0.5, to_eye - yaw)
+  elev_rel = jnp.where(picked, -30.0, col("elev"))
+  # Crops cut at the view's edge: the visible part fills the patch, so the object's
+  # centre moves towards the cut side by the fraction that is cut off.
+  sx, sy, r = info["screen_x"], info["screen_y"], info["screen_r"]
+  cut = lambda lo, hi: (jnp.clip((r - lo) / (2 * r), 0.0, 0.5)
+                        - jnp.clip((r - hi) / (2 * r), 0.0, 0.5))
+  cut_x = jnp.where(picked, 0.0, -2.0 * cut(sx, 1.0 - sx))
+  cut_y = jnp.where(picked, 0.0, -2.0 * cut(sy, 1.0 - sy))
+  # Occlusion: the nearest nearer slot whose screen disc overlaps this one's.
+  dx = sx[None, :] - sx[:, None]                   # [slot, other]
+  dy = sy[None, :] - sy[:, None]
+  d = jnp.sqrt(dx ** 2 + dy ** 2) + 1e-6
+  n = sx.shape[0]
+  nearer = jnp.arange(n)[None, :] < jnp.arange(n)[:, None]
+  overlap = nearer & mask[None, :] & mask[:, None] & (d < 0.9 * (r[None, :] + r[:, None]))
+  overlap = overlap & ~picked[:, None] & ~picked[None, :]
+  # Slots are nearest first, so the last overlapping nearer slot is the closest in depth.
+  last = jnp.max(jnp.where(overlap, jnp.arange(n)[None, :], -1), axis=1)
+  occ = last >= 0
+  k = jnp.maximum(last, 0)
+  take = lambda a: jnp.take_along_axis(jnp.broadcast_to(a, overlap.shape), k[:, None],
+                                       axis=1)[:, 0]
+  dist_k = take(d) / r
+  scale = jnp.where(occ, jnp.maximum(dist_k, 0.75) / jnp.maximum(dist_k, 1e-6), 0.0)
+  occ_x = take(dx) / r * scale                     # never centred on the object: partial
+  occ_y = take(dy) / r * scale
+  occ_r = jnp.minimum(take(r[None, :]) / r, 0.8)
+  surface = jnp.where(info["parent"] >= 0, mine[:, LOOK_DIM + 1], info["surface"])
+  surface = jnp.where(picked, 200.0, surface)
+  child_look = jnp.where(info["child_type"] >= 0, mine[:, LOOK_DIM], 0.0)
+  gain, bias = state.light[0], state.light[1]
+  out = dict(info, view_deg=view_deg, elev_rel=elev_rel, cut_x=cut_x, cut_y=cut_y,
+              shade=mine[:, 0], contrast=mine[:, 1], phase=mine[:, 2],
+              child_shade=child_look, surface=surface,
+              occ=occ, occ_x=occ_x, occ_y=occ_y, occ_r=occ_r,
+              occ_shade=take(mine[None, :, 0]),
+              jitter=appearance.step_jitter(key, n), gain=gain, bias=bias,
+              ego_shade=mine[:, 0], ego_gain=gain, ego_bias=bias)
+  # Materialise the per-slot parameters: without the barrier XLA:CPU fuses (and so
+  # recomputes) them into every consumer of the renderer, 10x the step time.
+  return jax.lax.optimization_barrier(out)
+
+
 # ---------------------------------------------------------------------------- reset
-def reset(config: EnvConfig, key, params: EnvParams):
+def initial_state(config: EnvConfig, key, params: EnvParams) -> EnvState:
+  """An episode's first state, before its first observation (reset's first half)."""
   k_spawn, k_perm, k_face = jax.random.split(key, 3)
   o = params.init_objects
   o = jax.lax.cond(params.randomize, lambda: _randomize(o, params, k_perm, k_face), lambda: o)
@@ -205,25 +285,47 @@ def reset(config: EnvConfig, key, params: EnvParams):
   cell = jnp.sum(count <= k)
   agent_cell = jnp.stack([cell // kitchen.W, cell % kitchen.W]).astype(jnp.int32)
   n = config.max_visible
-  state = EnvState(objects=o, agent_cell=agent_cell, yaw=jnp.int32(0),
-                   pitch=jnp.int32(PITCHES.index(0)), held=jnp.int32(-1),
-                   step_count=jnp.int32(0), visible_idx=jnp.full((n,), -1, jnp.int32),
-                   visible_mask=jnp.zeros((n,), bool), visible_dist=jnp.zeros((n,)),
-                   success=jnp.bool_(False))
-  state = state.replace(success=tasks.task_success(params.task_id, o))
-  render = lambda: observe(config, params, state)
-  if params.reset_cache is None:
+  # The varied appearance's draws come from keys folded from `key`, so the legacy
+  # appearance's three draws above stay what they were.
+  look, light = _episode_look(config, jax.random.fold_in(key, 1), o.alive.shape[0])
+  return EnvState(objects=o, agent_cell=agent_cell, yaw=jnp.int32(0),
+                  pitch=jnp.int32(PITCHES.index(0)), held=jnp.int32(-1),
+                  step_count=jnp.int32(0), visible_idx=jnp.full((n,), -1, jnp.int32),
+                  visible_mask=jnp.zeros((n,), bool), visible_dist=jnp.zeros((n,)),
+                  success=tasks.task_success(params.task_id, o), look=look, light=light)
+
+
+def reset_observation_key(key):
+  """The key `reset` draws its first observation's variation from."""
+  return jax.random.fold_in(key, 2)
+
+
+def reset_timestep(state: EnvState, obs: Observation) -> TimeStep:
+  return TimeStep(observation=obs, reward=jnp.float32(0.0), terminated=jnp.bool_(False),
+                  truncated=jnp.bool_(False), final_observation=obs, success=state.success,
+                  action_ok=jnp.bool_(True))
+
+
+def reset(config: EnvConfig, key, params: EnvParams):
+  state = initial_state(config, key, params)
+  render = lambda: observe(config, params, state, reset_observation_key(key))
+  # A varied look differs per episode, so the first observation is always rendered.
+  if params.reset_cache is None or config.appearance != "legacy":
     obs, idx, mask, dist = render()
   else:
     c = params.reset_cache
+    cell = state.agent_cell[0] * kitchen.W + state.agent_cell[1]
     cached = lambda: jax.tree.map(lambda a: a[cell], (c.observation, c.visible_idx,
                                                       c.visible_mask, c.visible_dist))
     obs, idx, mask, dist = jax.lax.cond(params.randomize, render, cached)
   state = state.replace(visible_idx=idx, visible_mask=mask, visible_dist=dist)
-  ts = TimeStep(observation=obs, reward=jnp.float32(0.0), terminated=jnp.bool_(False),
-                truncated=jnp.bool_(False), final_observation=obs, success=state.success,
-                action_ok=jnp.bool_(True))
-  return state, ts
+  return state, reset_timestep(state, obs)
+
+
+def _episode_look(config: EnvConfig, key, num_objects: int):
+  if config.appearance == "varied":
+    return appearance.draw_look(key, num_objects)
+  return jnp.zeros((num_objects, LOOK_DIM)), jnp.array([1.0, 0.0])
 
 
 def build_reset_cache(config: EnvConfig, params: EnvParams) -> ResetCache:
@@ -237,7 +339,9 @@ def build_reset_cache(config: EnvConfig, params: EnvParams) -> ResetCache:
                      pitch=jnp.int32(PITCHES.index(0)), held=jnp.int32(-1),
                      step_count=jnp.int32(0), visible_idx=jnp.full((n,), -1, jnp.int32),
                      visible_mask=jnp.zeros((n,), bool), visible_dist=jnp.zeros((n,)),
-                     success=jnp.bool_(False))
+                     success=jnp.bool_(False),
+                     look=jnp.zeros((params.init_objects.alive.shape[0], LOOK_DIM)),
+                     light=jnp.array([1.0, 0.0]))
     return observe(config, params, state)
 
   obs, idx, mask, dist = jax.vmap(one)(cells)
@@ -370,8 +474,8 @@ def apply_context_rules(o: ObjectTable) -> ObjectTable:
   return o.replace(cooked=cooked, temperature=temperature, liquid=liquid, dirty=dirty)
 
 
-def step(config: EnvConfig, key, state: EnvState, action, params: EnvParams):
-  del key  # Grid Kitchen's dynamics are deterministic; the key keeps the API uniform.
+def transition(config: EnvConfig, state: EnvState, action, params: EnvParams):
+  """The dynamics of one step, before its observation: (state, action_ok)."""
   action = jnp.asarray(action, jnp.int32)
   # Ids outside [0, num_actions) cannot raise under jit: they are a failed no-op step.
   in_range = (action >= 0) & (action < config.num_actions)
@@ -386,11 +490,22 @@ def step(config: EnvConfig, key, state: EnvState, action, params: EnvParams):
   objects = apply_context_rules(new.objects)
   success = tasks.task_success(params.task_id, objects)
   new = new.replace(objects=objects, step_count=state.step_count + 1, success=success)
-  obs, idx, mask, dist = observe(config, params, new)
+  return new, ok
+
+
+def step_timestep(config: EnvConfig, state: EnvState, obs: Observation, ok) -> TimeStep:
+  terminated = state.success
+  truncated = (state.step_count >= config.max_steps) & ~terminated
+  reward = jnp.where(state.success, config.success_reward,
+                     config.step_penalty).astype(jnp.float32)
+  return TimeStep(observation=obs, reward=reward, terminated=terminated, truncated=truncated,
+                  final_observation=obs, success=state.success, action_ok=ok)
+
+
+def step(config: EnvConfig, key, state: EnvState, action, params: EnvParams):
+  """One step. The dynamics are deterministic; `key` draws only the varied
+  appearance's per-step variation (the legacy appearance ignores it)."""
+  new, ok = transition(config, state, action, params)
+  obs, idx, mask, dist = observe(config, params, new, key)
   new = new.replace(visible_idx=idx, visible_mask=mask, visible_dist=dist)
-  terminated = success
-  truncated = (new.step_count >= config.max_steps) & ~terminated
-  reward = jnp.where(success, config.success_reward, config.step_penalty).astype(jnp.float32)
-  ts = TimeStep(observation=obs, reward=reward, terminated=terminated, truncated=truncated,
-                final_observation=obs, success=success, action_ok=ok)
-  return new, ts
+  return new, step_timestep(config, new, obs, ok)

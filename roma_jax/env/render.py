@@ -125,7 +125,9 @@ def render_ego(config: EnvConfig, assets: RenderAssets, pose_index, info: dict) 
   d2 = ((grid[None, None, :] - sx[:, None, None]) ** 2
         + (grid[None, :, None] - sy[:, None, None]) ** 2)
   cover = (d2 <= rad[:, None, None] ** 2) & info["valid"][:, None, None]     # [N, E, E]
-  shade = jnp.asarray(O.SHADE)[info["type"]]
+  # The varied appearance draws each object in its own shade (not its type's) and
+  # lights the whole image with the episode's gain and bias.
+  shade = info["ego_shade"] if "ego_shade" in info else jnp.asarray(O.SHADE)[info["type"]]
   shade = jnp.where(info["cooked"], shade * 0.55, shade)
   shade = jnp.where(info["on"], jnp.minimum(shade + 50.0, 255.0), shade)
   # Painter's algorithm, farthest slot first so the nearest ends on top. Unrolled
@@ -133,4 +135,6 @@ def render_ego(config: EnvConfig, assets: RenderAssets, pose_index, info: dict) 
   img = bg
   for k in reversed(range(cover.shape[0])):
     img = jnp.where(cover[k], shade[k], img)
+  if "ego_gain" in info:
+    img = img * info["ego_gain"] + info["ego_bias"]
   return jnp.clip(img, 0, 255).astype(jnp.uint8)[..., None]

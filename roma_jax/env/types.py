@@ -18,6 +18,11 @@ NO_PARENT = -1
 HELD = -2
 NUM_GT_FEATURES = 14  # paper App. C.2
 PITCHES = (-60, -30, 0, 30, 60)  # camera pitch in degrees; positive looks up
+# Patch appearance models (docs/environment.md, "Appearance"): legacy = one sprite per
+# type, view and distance band (a lookup table); varied = continuous variation per
+# instance, episode and step.
+APPEARANCES = ("legacy", "varied")
+LOOK_DIM = 4   # per-object look drawn at reset: shade, texture contrast, phase, yaw (deg)
 
 
 def checked_replace(config, **changes):
@@ -51,6 +56,12 @@ class EnvConfig:
   max_steps: int = 500
   success_reward: float = 1.0
   step_penalty: float = -0.04
+  appearance: str = "legacy"     # patch appearance model: legacy | varied (APPEARANCES)
+
+  def __post_init__(self):
+    if self.appearance not in APPEARANCES:
+      raise ValueError(f"Unknown appearance {self.appearance!r}; valid appearances: "
+                       f"{', '.join(APPEARANCES)}")
 
   @property
   def num_actions(self) -> int:
@@ -65,6 +76,9 @@ PRESETS = {
     "cpu": EnvConfig(),
     # The paper's sizes (App. D.1): 84x84 ego, 32x32 patches.
     "paper": EnvConfig(patch_size=32, ego_size=84),
+    # Continuous appearance variation on 16x16 patches (8x8 is too small to carry it:
+    # docs/environment.md, "Appearance").
+    "varied": EnvConfig(appearance="varied", patch_size=16),
 }
 
 
@@ -155,6 +169,8 @@ class EnvState:
   visible_mask: chex.Array   # bool [N_max]
   visible_dist: chex.Array   # float32 [N_max]
   success: chex.Array        # bool: task predicate holds
+  look: chex.Array           # float32 [N, LOOK_DIM]: per-object look of this episode
+  light: chex.Array          # float32 [2]: this episode's lighting gain and bias
 
 
 @struct.dataclass

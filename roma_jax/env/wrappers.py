@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from roma_jax.env import core
 from roma_jax.env.environment import GridKitchen
 from roma_jax.env.types import EnvParams, EnvState, TimeStep
 
@@ -132,6 +133,8 @@ class NextStepAutoReset:
   def step(self, key, state: NextStepState, action, params: EnvParams
            ) -> tuple[NextStepState, TimeStep, jax.Array]:
     """Returns (state, timestep, is_reset); see the module docstring."""
+    if self.config.appearance != "legacy":
+      return self._step_one_render(key, state, action, params)
     k_step, k_reset = jax.random.split(key)
     # Both branches are computed and selected: under vmap a lax.cond would do the same,
     # and a fixed layout's reset is a cheap cache lookup.
@@ -141,5 +144,26 @@ class NextStepAutoReset:
     env_state = _select(is_reset, reset_state, stepped_state)
     ts = _select(is_reset, reset_ts, stepped_ts)
     # The reset's timestep already has reward 0, terminated False, truncated False.
+    needs_reset = ~is_reset & ts.done
+    return NextStepState(env_state=env_state, needs_reset=needs_reset), ts, is_reset
+
+  def _step_one_render(self, key, state: NextStepState, action, params: EnvParams):
+    """The same result as `step`'s two branches, rendering once: a step either resets
+    or moves, so the next state is chosen first and observed once (a varied reset
+    cannot come from the reset cache, and rendering is most of a step)."""
+    config = self.config
+    k_step, k_reset = jax.random.split(key)
+    moved, ok = core.transition(config, state.env_state, action, params)
+    first = core.initial_state(config, k_reset, params)
+    is_reset = jnp.asarray(state.needs_reset, bool)
+    pre = _select(is_reset, first, moved)
+    data = lambda k: jax.random.key_data(k) if jnp.issubdtype(k.dtype, jax.dtypes.prng_key) else k
+    k_obs = jnp.where(is_reset, data(core.reset_observation_key(k_reset)), data(k_step))
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+      k_obs = jax.random.wrap_key_data(k_obs, impl=jax.random.key_impl(key))
+    obs, idx, mask, dist = core.observe(config, params, pre, k_obs)
+    env_state = pre.replace(visible_idx=idx, visible_mask=mask, visible_dist=dist)
+    ts = _select(is_reset, core.reset_timestep(env_state, obs),
+                 core.step_timestep(config, env_state, obs, ok))
     needs_reset = ~is_reset & ts.done
     return NextStepState(env_state=env_state, needs_reset=needs_reset), ts, is_reset

@@ -1,0 +1,203 @@
+"""The `varied` patch appearance: continuous variation, so recognition must be learned.
+
+In AI2-THOR no two crops of an object are equal. Here every patch is drawn analytically
+from parameters that vary continuously (docs/environment.md, "Appearance"):
+
+- per type (fixed): a silhouette (a superellipse |x|^p + |y|^p < 1 of its own exponent
+  and aspect, maybe with a hole) and a stripe texture of its own orientation and
+  frequency; no two types share both. The type is told by shape and texture, never by
+  a grey level;
+- per instance and episode (`draw_look`, at reset): shade 60-220 and texture contrast
+  drawn from one distribution for every type, the texture's phase, and a continuous
+  yaw of the object (so the viewpoint is continuous, not four sprites);
+- per episode: lighting gain and bias;
+- per step (the step's key): the detector box's position and size, background clutter;
+- from the geometry: viewing angle (width, mirror, the side feature's position), pitch
+  (height), distance (size, and texture contrast fading as resolution drops), crops cut
+  at the view's edge, partial occlusion by a nearer object, and the supporting surface's
+  (or receptacle's) look as background;
+- states as patterns in the object's own frame, so they move and scale with it: cooked
+  (darker, with spots), dirty (speckle), sliced (a cut line), filled (a water or coffee
+  band), open (a dark door band), on (a light), contents (the first content's own
+  silhouette and shade).
+
+Every per-pixel term is separable or nearly so: per slot, vectors along x and y are
+computed once (P values each) and combined per pixel with a few adds and compares,
+which keeps 1024 environments at 16x16 patches fast on a CPU.
+"""
+from __future__ import annotations
+
+import numpy as np
+import jax
+import jax.numpy as jnp
+
+from roma_jax.env import objects as O
+from roma_jax.env.types import LOOK_DIM
+
+
+def _type_styles() -> np.ndarray:
+  """[NUM_TYPES, 6]: exponent p, aspect (height / width), hole, texture angle (rad),
+  texture frequency (cycles per half-width), side-feature height. Unique per type."""
+  exps = (1.0, 2.0, 4.0, 8.0)        # diamond, ellipse, rounded box, box
+  aspects = (0.65, 1.0, 1.45)
+  holes = (0.0, 0.35)
+  angles = np.deg2rad((0.0, 45.0, 90.0, 135.0))
+  freqs = (1.2, 2.4)
+  combos = [(e, a, h, g, f) for e in exps for a in aspects for h in holes
+            for g in angles for f in freqs]
+  rng = np.random.default_rng(66)
+  # Spread the types over silhouettes first: 24 distinct (p, aspect, hole) shapes,
+  # the 8 left over share a shape with another type but not its texture.
+  shapes = [(e, a, h) for e in exps for a in aspects for h in holes]
+  order = list(rng.permutation(len(shapes)))
+  picked = []
+  for t in range(O.NUM_TYPES):
+    e, a, h = shapes[order[t % len(shapes)]]
+    used = {(c[3], c[4]) for c in picked if c[:3] == (e, a, h)}
+    options = [c for c in combos if c[:3] == (e, a, h) and (c[3], c[4]) not in used]
+    picked.append(options[rng.integers(len(options))])
+  feature_y = rng.uniform(-0.4, 0.4, O.NUM_TYPES)
+  return np.array([c + (fy,) for c, fy in zip(picked, feature_y)], np.float32)
+
+
+STYLES = _type_styles()
+SHADE_RANGE = (60.0, 220.0)      # per-instance shade, the same for every type
+CONTRAST_RANGE = (0.12, 0.4)     # per-instance texture amplitude (fraction of shade)
+YAW_JITTER = 45.0                # degrees: an object's yaw is facing * 90 + U(-45, 45)
+GAIN_RANGE = (0.7, 1.3)          # per-episode lighting
+BIAS_RANGE = (-25.0, 25.0)
+BOX_SHIFT = 0.15                 # per-step box centre jitter, fraction of the half-patch
+BOX_SCALE = (0.8, 1.1)           # per-step box size jitter
+CLUTTER_P = 0.6                  # chance of a background clutter blob per patch per step
+NUM_JITTER = 8                   # per-slot per-step random numbers
+FAR = 1e3                        # an offset that moves a pattern out of the patch
+
+
+def draw_look(key, num_objects: int):
+  """Per-object look [N, LOOK_DIM] and lighting [2] for one episode."""
+  k1, k2 = jax.random.split(key)
+  u = jax.random.uniform(k1, (num_objects, LOOK_DIM))
+  lo = jnp.array([SHADE_RANGE[0], CONTRAST_RANGE[0], 0.0, -YAW_JITTER])
+  hi = jnp.array([SHADE_RANGE[1], CONTRAST_RANGE[1], 2 * np.pi, YAW_JITTER])
+  look = lo + u * (hi - lo)
+  v = jax.random.uniform(k2, (2,))
+  light = jnp.array([GAIN_RANGE[0], BIAS_RANGE[0]]) + v * jnp.array(
+      [GAIN_RANGE[1] - GAIN_RANGE[0], BIAS_RANGE[1] - BIAS_RANGE[0]])
+  return look, light
+
+
+def step_jitter(key, num_slots: int):
+  """Per-slot uniforms in [0, 1) for this step's box and clutter: [N_max, NUM_JITTER]."""
+  return jax.random.uniform(key, (num_slots, NUM_JITTER))
+
+
+def _shape_terms(x, p):
+  """|x|^p for a per-slot vector x [N, P] and exponent p [N] in {1, 2, 4, 8}: products
+  and selects only (exp / log on XLA:CPU cost ~4 ns a value, most of a step)."""
+  a = jnp.abs(x)
+  a2 = a * a
+  a4 = a2 * a2
+  q = p[:, None]
+  return jnp.where(q < 1.5, a, jnp.where(q < 3.0, a2, jnp.where(q < 6.0, a4, a4 * a4)))
+
+
+def _sin(t):
+  """sin(t) to 0.1% (parabolic approximation with one correction): arithmetic only."""
+  u = t * (0.5 / np.pi)
+  u = u - jnp.floor(u + 0.5)                    # [-0.5, 0.5): one period
+  y = 8.0 * u * (1.0 - 2.0 * jnp.abs(u))
+  return y * (0.775 + 0.225 * jnp.abs(y))
+
+
+def _cos(t):
+  return _sin(t + 0.5 * np.pi)
+
+
+def render_patches(config, info: dict) -> jnp.ndarray:
+  """uint8 [N_max, P, P, 1] patches from per-slot render info (core._slot_info)."""
+  p = config.patch_size
+  grid = (jnp.arange(p, dtype=jnp.float32) + 0.5) / p * 2 - 1      # [-1, 1] across
+  jit = info["jitter"]
+  style = jnp.asarray(STYLES)[info["type"]]                          # [N, 6]
+  expo, aspect, hole, angle, freq, feat_y = (style[:, i] for i in range(6))
+  # Viewpoint: the angle between the object's own front and the direction to the eye.
+  theta = jnp.deg2rad(info["view_deg"])
+  cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
+  width = 0.55 + 0.45 * jnp.abs(cos_t)             # side views are narrower
+  mirror = jnp.where(cos_t < 0, -1.0, 1.0)          # the back view is mirrored
+  height = 0.75 + 0.25 * jnp.cos(jnp.deg2rad(info["elev_rel"]))   # seen from above: flatter
+  # The box: size falls with distance, jitters per step; its centre jitters and moves
+  # off-centre when the object is cut by the view's edge.
+  size = jnp.clip(1.05 - 0.12 * info["dist"], 0.55, 1.0) * (
+      BOX_SCALE[0] + (BOX_SCALE[1] - BOX_SCALE[0]) * jit[:, 0])
+  cx = BOX_SHIFT * (2 * jit[:, 1] - 1) + info["cut_x"]
+  cy = BOX_SHIFT * (2 * jit[:, 2] - 1) + info["cut_y"]
+  sx = size * width * jnp.minimum(1.0, 1.0 / aspect)
+  sy = size * height * jnp.minimum(1.0, aspect)
+  X = mirror[:, None] * (grid[None, :] - cx[:, None]) / sx[:, None]   # [N, P] object frame
+  Y = (grid[None, :] - cy[:, None]) / sy[:, None]
+  # Every periodic or power term is taken on per-slot vectors [N, P]; the barrier keeps
+  # XLA from fusing them into the per-pixel loops (P times the work).
+  wx = np.pi * freq * jnp.cos(angle)
+  wy = np.pi * freq * jnp.sin(angle)
+  ax = wx[:, None] * X + info["phase"][:, None]
+  ay = wy[:, None] * Y
+  cstyle = jnp.asarray(STYLES)[jnp.maximum(info["child_type"], 0)]
+  cxv, cyv = X / 0.45, (Y - 0.3) / 0.45
+  f = lambda flag: flag.astype(jnp.float32)[:, None]
+  off = lambda flag: FAR * (1.0 - f(flag))         # moves a state's pattern out of sight
+  # A side feature (handle, label) whose horizontal place follows the viewing angle.
+  fx = 0.55 * sin_t
+  clx, cly = 2 * jit[:, 3] - 1, 2 * jit[:, 4] - 1
+  clr = (0.25 + 0.35 * jit[:, 5]) * (jit[:, 6] < CLUTTER_P)
+  liquid = info["liquid"]
+  # Per-slot vectors [N, P]; each state's flag is folded into its vector, so a pixel
+  # pays a multiply-add and a compare per pattern.
+  vec = dict(
+      gx=_shape_terms(X, expo), gy=_shape_terms(Y, expo),
+      sx=_sin(ax), cx=_cos(ax), sy=_sin(ay), cy=_cos(ay),
+      fx=55.0 * (jnp.abs(X - fx[:, None]) < 0.18), fy=1.0 * (jnp.abs(Y - feat_y[:, None]) < 0.25),
+      px=_cos(7.0 * X) * f(info["cooked"]), py=_cos(7.0 * Y),
+      hx=_sin(X * 37.1 + 1.3) * _sin(X * 11.7) * f(info["dirty"]),
+      hy=_sin(Y * 29.3 + 0.7) * _sin(Y * 13.1),
+      cutx=X + off(info["sliced"]), cuty=Y,
+      band=(Y > 0.3) & (liquid > 0)[:, None],
+      door=(jnp.abs(X + 0.1) < 0.16) & info["open"][:, None],
+      lx=(X > 0.45) & info["on"][:, None], ly=Y < -0.45,
+      kx=_shape_terms(cxv, cstyle[:, 0]) + off(info["child_type"] >= 0),
+      ky=_shape_terms(cyv, cstyle[:, 0]),
+      clx=(grid[None, :] - clx[:, None]) ** 2, cly=(grid[None, :] - cly[:, None]) ** 2,
+      ox=(grid[None, :] - info["occ_x"][:, None]) ** 2 + off(info["occ"]),
+      oy=(grid[None, :] - info["occ_y"][:, None]) ** 2,
+      bgy=(0.85 + 0.15 * grid)[None, :] * info["surface"][:, None])
+  vec = jax.lax.optimization_barrier(vec)
+  v = lambda name: vec[name][:, None, :]            # along x (columns)
+  w = lambda name: vec[name][:, :, None]            # along y (rows)
+  c = lambda a: a[:, None, None]
+  r = v("gx") + w("gy")                             # [N, Py, Px]
+  inside = (r < 1.0) & (r >= c(hole))
+  # Stripes of the type's orientation and frequency, phase per instance; contrast fades
+  # with distance (a far object has fewer pixels in the original image).
+  tex = v("sx") * w("cy") + v("cx") * w("sy")
+  amp = info["contrast"] * jnp.exp(-info["dist"] / 3.0)
+  obj = c(info["shade"]) * (1.0 + c(amp) * tex) + v("fx") * w("fy")
+  # States, in the object frame: cooked darkens with spots, dirt speckles.
+  cooked = c(jnp.where(info["cooked"], 0.6, 1.0))
+  obj = obj * jnp.where(v("px") * w("py") > 0.55, 0.5 * cooked, cooked)
+  obj = jnp.where(v("hx") * w("hy") > 0.12, 0.4 * obj, obj)
+  obj = jnp.where(jnp.abs(v("cutx") - w("cuty")) < 0.14, 250.0, obj)
+  obj = jnp.where(w("band"), c(jnp.where(liquid == O.LIQUID_WATER, 240.0, 20.0)), obj)
+  obj = jnp.where(v("door"), 12.0, obj)
+  obj = jnp.where(v("lx") & w("ly"), 255.0, obj)
+  # The first content's own silhouette at 0.45 scale in the lower middle, its own shade.
+  cr = v("kx") + w("ky")
+  child_shade = jnp.where(info["child_cooked"], 0.6, 1.0) * info["child_shade"]
+  obj = jnp.where((cr < 1.0) & (cr >= c(cstyle[:, 2])), c(child_shade), obj)
+  # Background: the supporting surface or receptacle, shaded top to bottom, and clutter.
+  bg = jnp.where(v("clx") + w("cly") < c(clr ** 2), c(40.0 + 180.0 * jit[:, 7]), w("bgy"))
+  img = jnp.where(inside, obj, bg)
+  # Partial occlusion: the nearest overlapping nearer object, as a disc of its shade.
+  img = jnp.where(v("ox") + w("oy") < c(info["occ_r"] ** 2), c(info["occ_shade"]), img)
+  valid = info["valid"].astype(jnp.float32)
+  img = img * c(info["gain"] * valid) + c(info["bias"] * valid)
+  return jnp.clip(img, 0, 255).astype(jnp.uint8)[..., None]
