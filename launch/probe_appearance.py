@@ -41,6 +41,8 @@ flags.DEFINE_integer("seed", 0, "Seed of the dataset, the split and the probes."
 flags.DEFINE_string("out", None, "Output path without extension (default: results/"
                     "benchmarks/appearance_<appearance>_<preset>).")
 flags.DEFINE_string("dataset_out", None, "Also save the patch dataset to this .npz.")
+flags.DEFINE_list("controls", None, "Controls to probe (default: all of "
+                  "probes.FEATURE_MAPS, in its order).")
 
 _PROG = "launch.probe_appearance"
 # Targets of an appearance whose category and state must be learned, not looked up.
@@ -169,6 +171,10 @@ def main(argv):
   bad = [t for t in task_names if t not in tasks_lib.TASK_NAMES]
   if bad:
     raise app.UsageError(f"--tasks: {bad} not among: {', '.join(tasks_lib.TASK_NAMES)}")
+  controls = tuple(FLAGS.controls) if FLAGS.controls else probes.FEATURE_MAPS
+  bad = [c for c in controls if c not in probes.FEATURE_MAPS]
+  if bad:
+    raise app.UsageError(f"--controls: {bad} not among: {', '.join(probes.FEATURE_MAPS)}")
   out = FLAGS.out or os.path.join("results", "benchmarks",
                                   f"appearance_{FLAGS.appearance}_{FLAGS.preset}")
   for ext in (".json", ".md"):
@@ -192,8 +198,8 @@ def main(argv):
                  collect_s=collect_s)
   _say(f"  distinct patches {dataset['distinct_patches']:,}; held-out exact duplicates "
        f"{dataset['exact_duplicate_rate']:.3f}")
-  controls = probes.probe_all(train, test, network_preset=FLAGS.preset, seed=FLAGS.seed,
-                              progress=lambda line: _say(f"  {line}"))
+  controls = probes.probe_all(train, test, network_preset=FLAGS.preset, controls=controls,
+                              seed=FLAGS.seed, progress=lambda line: _say(f"  {line}"))
   args = " ".join(f"--{k}={FLAGS[k].value}" for k in ("appearance", "preset", "patch_size",
                                                      "episodes_per_task", "poses_per_episode",
                                                      "seed") if FLAGS[k].value is not None)

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -142,3 +146,22 @@ def test_probe_features_reports_category_and_states_given_type(data):
   assert np.isnan(r["state_ap"]["sliced"]) and r["state_eligible_types"]["sliced"] == []
   finite = [v for v in r["state_ap"].values() if np.isfinite(v)]
   assert finite and r["state_given_type_map"] == pytest.approx(np.mean(finite))
+
+
+def test_the_command_writes_json_and_markdown(tmp_path):
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  out = tmp_path / "probe"
+  run = subprocess.run(
+      [sys.executable, "-m", "launch.probe_appearance", "--tasks=make_salad",
+       "--episodes_per_task=3", "--poses_per_episode=4", "--controls=raw pixels",
+       f"--out={out}"], cwd=root, capture_output=True, text=True, timeout=300)
+  assert run.returncode == 0, run.stderr[-2000:]
+  record = json.load(open(f"{out}.json"))
+  assert list(record["controls"]) == ["raw pixels"]
+  assert 0.0 <= record["dataset"]["exact_duplicate_rate"] <= 1.0
+  assert {t["met"] for t in record["targets"]} <= {True, False, None}
+  md = open(f"{out}.md").read()
+  assert "| raw pixels | 64 |" in md and "## Targets" in md
+  bad = subprocess.run([sys.executable, "-m", "launch.probe_appearance", "--preset=huge"],
+                       cwd=root, capture_output=True, text=True, timeout=300)
+  assert bad.returncode == 2 and "--preset='huge' is not one of: cpu, paper" in bad.stderr
