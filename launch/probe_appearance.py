@@ -115,8 +115,8 @@ def markdown(record: dict) -> str:
            "Linear probes (softmax for the category, logistic per state given the type "
            "one-hot; weight decay chosen on a by-episode validation part), on the held-out "
            "episodes. Category mAP: mean one-vs-rest AP over the types (weighted: by their "
-           "number of held-out patches). State-given-type mAP: mean AP over the states that vary within some "
-           "type that can have them.", "",
+           "number of held-out patches). State-given-type mAP: mean AP over the states "
+           "that vary within some type that can have them.", "",
            "| control | feature dim | category acc | category mAP | weighted mAP | "
            "state-given-type mAP | " + " | ".join(f"{s} AP" for s in states) + " |",
            "|---|---|---|---|---|---|" + "---|" * len(states)]

@@ -15,7 +15,7 @@ import dataclasses
 import functools
 import json
 import zipfile
-from typing import Optional, Sequence
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
