@@ -26,10 +26,11 @@ from absl import app, flags
 from launch import _machine
 from launch import runner
 from roma_jax import config as config_lib
+from roma_jax.env.types import APPEARANCES
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("appearance", "legacy", "EnvConfig.appearance of the patches: legacy "
-                    "(today's lookup table) or a newer one, passed through to get_preset.")
+flags.DEFINE_string("appearance", None, "EnvConfig.appearance of the patches: "
+                    + ", ".join(APPEARANCES) + " (default: the preset's).")
 flags.DEFINE_string("preset", "cpu", "Environment and network preset: "
                     + ", ".join(config_lib.PRESETS) + ".")
 flags.DEFINE_integer("patch_size", None, "Patch size P override (default: the preset's).")
@@ -69,7 +70,10 @@ def env_config():
     raise app.UsageError(f"--preset={FLAGS.preset!r} is not one of: "
                          f"{', '.join(config_lib.PRESETS)}")
   overrides = {}
-  if FLAGS.appearance != "legacy":
+  if FLAGS.appearance is not None:
+    if FLAGS.appearance not in APPEARANCES:
+      raise app.UsageError(f"--appearance={FLAGS.appearance!r} is not one of: "
+                           f"{', '.join(APPEARANCES)}")
     overrides["appearance"] = FLAGS.appearance
   if FLAGS.patch_size is not None:
     if FLAGS.patch_size < 4:
@@ -176,7 +180,7 @@ def main(argv):
   if bad:
     raise app.UsageError(f"--controls: {bad} not among: {', '.join(probes.FEATURE_MAPS)}")
   out = FLAGS.out or os.path.join("results", "benchmarks",
-                                  f"appearance_{FLAGS.appearance}_{FLAGS.preset}")
+                                  f"appearance_{config.appearance}_{FLAGS.preset}")
   for ext in (".json", ".md"):
     out = out[:-len(ext)] if out.endswith(ext) else out
   start = time.time()
@@ -203,7 +207,7 @@ def main(argv):
   args = " ".join(f"--{k}={FLAGS[k].value}" for k in ("appearance", "preset", "patch_size",
                                                      "episodes_per_task", "poses_per_episode",
                                                      "seed") if FLAGS[k].value is not None)
-  record = dict(appearance=FLAGS.appearance, preset=FLAGS.preset,
+  record = dict(appearance=config.appearance, preset=FLAGS.preset,
                 command=f"python -m {_PROG} {args}", env_config=data.info["config"],
                 state_names=list(data.state_names), dataset=dataset, controls=controls,
                 probe_config=probes.ProbeConfig().__dict__,

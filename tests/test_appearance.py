@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import Kitchen, first_of, slot_of
+from conftest import Kitchen, first_of, fns, params_for, slot_of
 from roma_jax.env import appearance
 from roma_jax.env import core
 from roma_jax.env import environment
@@ -151,3 +151,11 @@ def test_next_step_one_render_equals_two_branches(make_key):
       np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     state = new
   assert resets == 2
+
+
+def test_oracle_solves_a_task_in_the_varied_appearance():
+  """The appearance changes pixels only: the scripted oracle still completes the task."""
+  for task in ("cook_potato", "fill_cup"):
+    _, _, _, tss, was_done = fns(VARIED).oracle_rollout(jax.random.key(0),
+                                                        params_for(task, VARIED), 60)
+    assert bool(np.any(np.asarray(tss.success) & ~np.asarray(was_done))), task

@@ -48,7 +48,8 @@ def test_every_task_registered():
 
 
 @pytest.mark.parametrize("task,overrides", [("toast_bread", SMALL),
-                                            ("make_coffee", dict(SMALL, pixels=False))])
+                                            ("make_coffee", dict(SMALL, pixels=False)),
+                                            ("fill_cup", dict(SMALL, preset="varied"))])
 def test_check_env(task, overrides):
   env = gymnasium.make(f"roma_jax/{task}-v0", **overrides)
   _no_gym_warnings(lambda: check_env(env.unwrapped))

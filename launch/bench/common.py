@@ -27,7 +27,7 @@ _REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("suite", "env", SUITE_NAMES, "Which benchmark suite to run.")
 flags.DEFINE_string("task", "toast_bread", "Grid Kitchen task (one of roma_jax.TASK_NAMES).")
-flags.DEFINE_enum("preset", "cpu", ["cpu", "paper"], "Environment size preset.")
+flags.DEFINE_enum("preset", "cpu", ["cpu", "paper", "varied"], "Environment preset.")
 flags.DEFINE_list("num_envs", ["1", "10", "1024"], "Numbers of parallel environments.")
 flags.DEFINE_integer("steps", 64, "Scan length (env steps per env) of one jitted call; "
                      "also the number of Python steps per gym-vector timing.")

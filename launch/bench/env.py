@@ -1,7 +1,8 @@
 """The env suite: Grid Kitchen throughput (`python -m launch.bench --suite=env`).
 
   * jax-scan: one jitted `lax.scan` over `--steps` steps of a vmapped
-    AutoResetWrapper(env).step with a uniform random policy over the valid actions
+    AutoResetWrapper(env).step (and, at the largest N, of NextStepAutoReset, the
+    wrapper training uses: one observation per step) with a uniform random policy over the valid actions
     (the 8 navigation actions and the 8 interactions of every valid patch slot),
     for pixels in (True, False) and every N in --num_envs. Compile time is measured
     separately; a timing is `k` back-to-back calls (k chosen so it lasts about
@@ -24,6 +25,9 @@ from launch.bench.common import (FLAGS, ensure_task, fmt_rate, parse_num_envs,
                                  sample_valid_actions, summary, write)
 
 TARGET_STEPS_PER_S = 100_000  # pixel observations, cpu preset, 1024 envs
+# The varied appearance (16x16 patches drawn analytically) on the wrapper training uses:
+# issue 66's floor.
+TARGET_VARIED_STEPS_PER_S = 50_000
 TARGET_NUM_ENVS = 1024
 
 
@@ -46,18 +50,23 @@ def env_table(rows: list[dict]) -> str:
 
 
 # ------------------------------------------------------------------- jax-scan part
-def make_rollout(env, num_envs: int, steps: int, reset_ratio: int = 1) -> Callable:
+def make_rollout(env, num_envs: int, steps: int, reset_ratio: int = 1,
+                 next_step: bool = False) -> Callable:
   """Jittable (key, state, patch_mask, params) -> (state, patch_mask, key, reward, checksum).
 
   reset_ratio 1: AutoResetWrapper (every env its own exact reset); > 1:
-  OptimisticAutoResetWrapper with num_envs // reset_ratio fresh resets per step.
+  OptimisticAutoResetWrapper with num_envs // reset_ratio fresh resets per step;
+  next_step: NextStepAutoReset (state is then its NextStepState).
   """
   import jax
   import jax.numpy as jnp
   import roma_jax
-  from roma_jax.env.wrappers import OptimisticAutoResetWrapper
+  from roma_jax.env.wrappers import NextStepAutoReset, OptimisticAutoResetWrapper
 
-  if reset_ratio == 1:
+  if next_step:
+    nstep = jax.vmap(NextStepAutoReset(env).step, in_axes=(0, 0, 0, None))
+    vstep = lambda *a: nstep(*a)[:2]
+  elif reset_ratio == 1:
     vstep = jax.vmap(roma_jax.AutoResetWrapper(env).step, in_axes=(0, 0, 0, None))
   else:
     vstep = OptimisticAutoResetWrapper(env, num_envs, reset_ratio).step
@@ -87,17 +96,19 @@ def make_rollout(env, num_envs: int, steps: int, reset_ratio: int = 1) -> Callab
 
 def bench_jax_scan(task: str, preset: str, pixels: bool, num_envs: int, steps: int,
                    repeats: int, min_time: float, seed: int, randomize: bool = False,
-                   reset_ratio: int = 1) -> dict:
+                   reset_ratio: int = 1, next_step: bool = False) -> dict:
   import jax
   import roma_jax
+  from roma_jax.env.wrappers import NextStepAutoReset
 
   env, params = roma_jax.make(task, preset=preset, pixels=pixels, randomize=randomize)
   key = jax.random.key(seed)
   key, k_reset = jax.random.split(key)
-  state, ts = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
+  reset = NextStepAutoReset(env).reset if next_step else env.reset
+  state, ts = jax.jit(jax.vmap(reset, in_axes=(0, None)))(
       jax.random.split(k_reset, num_envs), params)
   mask = ts.observation.patch_mask
-  rollout = jax.jit(make_rollout(env, num_envs, steps, reset_ratio))
+  rollout = jax.jit(make_rollout(env, num_envs, steps, reset_ratio, next_step))
 
   t0 = time.perf_counter()
   compiled = rollout.lower(key, state, mask, params).compile()
@@ -118,9 +129,10 @@ def bench_jax_scan(task: str, preset: str, pixels: bool, num_envs: int, steps: i
       state, mask, key = out[:3]
     jax.block_until_ready(out)
     times.append(time.perf_counter() - t0)
+  reset_kind = ("next-step" if next_step else "exact" if reset_ratio == 1
+                else f"optimistic 1/{reset_ratio}")
   result = dict(part="jax-scan", pixels=pixels, num_envs=num_envs, steps_per_call=steps,
-                layout="random" if randomize else "fixed",
-                reset="exact" if reset_ratio == 1 else f"optimistic 1/{reset_ratio}",
+                layout="random" if randomize else "fixed", reset=reset_kind,
                 calls_per_timing=calls, compile_s=compile_s, first_call_s=warm_s,
                 mean_reward=float(out[3]) / (steps * num_envs),
                 **summary(times, num_envs * steps * calls))
@@ -233,8 +245,16 @@ def suite_env() -> dict:
             f"median {fmt_rate(r['median_steps_per_s'])} steps/s", flush=True)
       rows.append(r)
       jax.clear_caches()
-  # Randomised layouts cannot use the reset cache: exact vs optimistic resets.
+  # The wrapper training uses: the step after an episode ends only resets, so each
+  # step observes once.
   n = max(num_envs)
+  r = bench_jax_scan(FLAGS.task, FLAGS.preset, True, n, FLAGS.steps, FLAGS.repeats,
+                     FLAGS.min_time, FLAGS.seed, next_step=True)
+  print(f"  jax-scan pixels=True  N={n:5} next-step reset: "
+        f"best {fmt_rate(r['best_steps_per_s'])} steps/s", flush=True)
+  rows.append(r)
+  jax.clear_caches()
+  # Randomised layouts cannot use the reset cache: exact vs optimistic resets.
   for ratio in ((1, 16) if n % 16 == 0 else (1,)):
     r = bench_jax_scan(FLAGS.task, FLAGS.preset, True, n, FLAGS.steps, FLAGS.repeats,
                        FLAGS.min_time, FLAGS.seed, randomize=True, reset_ratio=ratio)
@@ -264,21 +284,27 @@ def suite_env() -> dict:
               f"median {fmt_rate(r['median_steps_per_s'])} steps/s", flush=True)
         rows.append(r)
 
-  # Target: >= 100K env steps/s with pixels, cpu preset, 1024 envs (jax-scan).
+  # Targets, 1024 envs with pixels, fixed layout: cpu >= 100K steps/s (AutoResetWrapper,
+  # exact resets from the cache); varied >= 50K (NextStepAutoReset, one render a step).
+  varied = FLAGS.preset == "varied"
+  goal = TARGET_VARIED_STEPS_PER_S if varied else TARGET_STEPS_PER_S
+  wrapper = "next-step" if varied else "exact"
   hit = [r for r in rows if r["part"] == "jax-scan" and r["pixels"]
-         and r["num_envs"] == TARGET_NUM_ENVS and r["layout"] == "fixed"]
-  target = dict(description=f">= {TARGET_STEPS_PER_S:,} env steps/s with pixel observations, "
-                f"cpu preset, {TARGET_NUM_ENVS} envs (jax-scan, best of repeats)",
-                steps_per_s=TARGET_STEPS_PER_S)
-  if FLAGS.preset != "cpu" or not hit:
+         and r["num_envs"] == TARGET_NUM_ENVS and r["layout"] == "fixed"
+         and r["reset"] == wrapper]
+  target = dict(description=f">= {goal:,} env steps/s with pixel observations, "
+                f"{FLAGS.preset} preset, {TARGET_NUM_ENVS} envs (jax-scan, "
+                f"{'NextStepAutoReset' if varied else 'AutoResetWrapper'}, best of repeats)",
+                steps_per_s=goal)
+  if FLAGS.preset == "paper" or not hit:
     target["met"] = None
-    target["status"] = ("not measured (needs --preset=cpu and 1024 in --num_envs)")
+    target["status"] = ("not measured (needs --preset=cpu or varied and 1024 in --num_envs)")
   else:
     best, median = hit[0]["best_steps_per_s"], hit[0]["median_steps_per_s"]
-    target.update(met=best >= TARGET_STEPS_PER_S, measured_best=best, measured_median=median,
-                  status=f"{'MET' if best >= TARGET_STEPS_PER_S else 'NOT MET'}: "
+    target.update(met=best >= goal, measured_best=best, measured_median=median,
+                  status=f"{'MET' if best >= goal else 'NOT MET'}: "
                   f"best {best:,.0f} steps/s (median {median:,.0f}), "
-                  f"{best / TARGET_STEPS_PER_S:.2f}x the target")
+                  f"{best / goal:.2f}x the target")
 
   table = env_table(rows)
   print("\n" + table)
@@ -296,7 +322,8 @@ def suite_env() -> dict:
       "AutoResetWrapper step with a random valid-action policy (compile timed separately); "
       "fixed layouts reset from the params' reset cache, random layouts render each reset, "
       "exactly or with optimistic resets (OptimisticAutoResetWrapper, 1 fresh reset per 16 "
-      "envs). "
+      "envs); next-step: NextStepAutoReset, the wrapper training uses (the step after an "
+      "episode ends only resets; the varied appearance renders once a step). "
       "gym-vector: `gymnasium.make_vec(..., vectorization_mode=\"vector_entry_point\")` "
       "stepped from Python (its compile column is the first reset+step).", "",
       table, "",

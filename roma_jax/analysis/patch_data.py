@@ -156,9 +156,9 @@ def concatenate(parts: Sequence[PatchDataset]) -> PatchDataset:
 
 # ---------------------------------------------------------------------------- collect
 def _observe(config: EnvConfig, params: EnvParams, state: EnvState, key):
-  """core.observe; `key` is for appearances that draw per-step variation."""
-  del key
-  return core.observe(config, params, state)
+  """core.observe with a key of its own per observation (the varied appearance draws
+  its per-step crop and clutter from it)."""
+  return core.observe(config, params, state, key)
 
 
 def _tbl(a):

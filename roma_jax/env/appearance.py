@@ -16,9 +16,10 @@ from parameters that vary continuously (docs/environment.md, "Appearance"):
   (height), distance (size, and texture contrast fading as resolution drops), crops cut
   at the view's edge, partial occlusion by a nearer object, and the supporting surface's
   (or receptacle's) look as background;
-- states as patterns in the object's own frame, so they move and scale with it: cooked
-  (darker, with spots), dirty (speckle), sliced (a cut line), filled (a water or coffee
-  band), open (a dark door band), on (a light), contents (the first content's own
+- states as patterns in the object's own frame, so they move and scale with it, and
+  relative to the object's own shade: cooked (a crust of dark and light spots), dirty
+  (speckle), sliced (a cut line), filled (a light band for water, a dark one for
+  coffee), open (a dark door band), on (a light), contents (the first content's own
   silhouette and shade).
 
 Every per-pixel term is separable or nearly so: per slot, vectors along x and y are
@@ -39,15 +40,15 @@ def _type_styles() -> np.ndarray:
   """[NUM_TYPES, 6]: exponent p, aspect (height / width), hole, texture angle (rad),
   texture frequency (cycles per half-width), side-feature height. Unique per type."""
   exps = (1.0, 2.0, 4.0, 8.0)        # diamond, ellipse, rounded box, box
-  aspects = (0.65, 1.0, 1.45)
+  aspects = (0.55, 0.8, 1.0, 1.25, 1.6)
   holes = (0.0, 0.35)
   angles = np.deg2rad((0.0, 45.0, 90.0, 135.0))
   freqs = (1.2, 2.4)
   combos = [(e, a, h, g, f) for e in exps for a in aspects for h in holes
             for g in angles for f in freqs]
   rng = np.random.default_rng(66)
-  # Spread the types over silhouettes first: 24 distinct (p, aspect, hole) shapes,
-  # the 8 left over share a shape with another type but not its texture.
+  # Spread the types over silhouettes first: 40 distinct (p, aspect, hole) shapes, one
+  # per type.
   shapes = [(e, a, h) for e in exps for a in aspects for h in holes]
   order = list(rng.permutation(len(shapes)))
   picked = []
@@ -62,27 +63,30 @@ def _type_styles() -> np.ndarray:
 
 STYLES = _type_styles()
 SHADE_RANGE = (60.0, 220.0)      # per-instance shade, the same for every type
-CONTRAST_RANGE = (0.12, 0.4)     # per-instance texture amplitude (fraction of shade)
+CONTRAST_RANGE = (0.25, 0.5)     # per-instance texture amplitude (fraction of shade)
 YAW_JITTER = 45.0                # degrees: an object's yaw is facing * 90 + U(-45, 45)
 GAIN_RANGE = (0.7, 1.3)          # per-episode lighting
+HAND_RANGE = (110.0, 230.0)      # per-episode shade of the hand behind a held object
 BIAS_RANGE = (-25.0, 25.0)
 BOX_SHIFT = 0.15                 # per-step box centre jitter, fraction of the half-patch
 BOX_SCALE = (0.8, 1.1)           # per-step box size jitter
-CLUTTER_P = 0.6                  # chance of a background clutter blob per patch per step
+CLUTTER_P = 0.4                  # chance of a background clutter blob per patch per step
 NUM_JITTER = 8                   # per-slot per-step random numbers
 FAR = 1e3                        # an offset that moves a pattern out of the patch
 
 
 def draw_look(key, num_objects: int):
-  """Per-object look [N, LOOK_DIM] and lighting [2] for one episode."""
+  """Per-object look [N, LOOK_DIM] and lighting (gain, bias, hand shade) [3] for one
+  episode."""
   k1, k2 = jax.random.split(key)
   u = jax.random.uniform(k1, (num_objects, LOOK_DIM))
   lo = jnp.array([SHADE_RANGE[0], CONTRAST_RANGE[0], 0.0, -YAW_JITTER])
   hi = jnp.array([SHADE_RANGE[1], CONTRAST_RANGE[1], 2 * np.pi, YAW_JITTER])
   look = lo + u * (hi - lo)
-  v = jax.random.uniform(k2, (2,))
-  light = jnp.array([GAIN_RANGE[0], BIAS_RANGE[0]]) + v * jnp.array(
-      [GAIN_RANGE[1] - GAIN_RANGE[0], BIAS_RANGE[1] - BIAS_RANGE[0]])
+  v = jax.random.uniform(k2, (3,))
+  lo = jnp.array([GAIN_RANGE[0], BIAS_RANGE[0], HAND_RANGE[0]])
+  hi = jnp.array([GAIN_RANGE[1], BIAS_RANGE[1], HAND_RANGE[1]])
+  light = lo + v * (hi - lo)
   return look, light
 
 
@@ -157,7 +161,8 @@ def render_patches(config, info: dict) -> jnp.ndarray:
       gx=_shape_terms(X, expo), gy=_shape_terms(Y, expo),
       sx=_sin(ax), cx=_cos(ax), sy=_sin(ay), cy=_cos(ay),
       fx=55.0 * (jnp.abs(X - fx[:, None]) < 0.18), fy=1.0 * (jnp.abs(Y - feat_y[:, None]) < 0.25),
-      px=_cos(7.0 * X) * f(info["cooked"]), py=_cos(7.0 * Y),
+      px=_cos(7.0 * X + info["phase"][:, None]) * f(info["cooked"]),
+      py=_cos(7.0 * Y + 2.0 * info["phase"][:, None]),
       hx=_sin(X * 37.1 + 1.3) * _sin(X * 11.7) * f(info["dirty"]),
       hy=_sin(Y * 29.3 + 0.7) * _sin(Y * 13.1),
       cutx=X + off(info["sliced"]), cuty=Y,
@@ -179,16 +184,19 @@ def render_patches(config, info: dict) -> jnp.ndarray:
   # Stripes of the type's orientation and frequency, phase per instance; contrast fades
   # with distance (a far object has fewer pixels in the original image).
   tex = v("sx") * w("cy") + v("cx") * w("sy")
-  amp = info["contrast"] * jnp.exp(-info["dist"] / 3.0)
+  amp = info["contrast"] * jnp.exp(-info["dist"] / 5.0)
   obj = c(info["shade"]) * (1.0 + c(amp) * tex) + v("fx") * w("fy")
-  # States, in the object frame: cooked darkens with spots, dirt speckles.
-  cooked = c(jnp.where(info["cooked"], 0.6, 1.0))
-  obj = obj * jnp.where(v("px") * w("py") > 0.55, 0.5 * cooked, cooked)
-  obj = jnp.where(v("hx") * w("hy") > 0.12, 0.4 * obj, obj)
+  # States, in the object frame, as patterns that keep the mean grey level (shades
+  # overlap, so a grey level would be a weak cue anyway, and a linear read-out of a
+  # mean is what the probes must not find): cooked shows a crust of dark and light
+  # spots, dirt a dark-and-light speckle.
+  obj = obj * (1.0 + 0.55 * v("px") * w("py"))
+  obj = jnp.where(v("hx") * w("hy") > 0.12, 0.45 * obj, obj * c(1.0 + 0.12 * info["dirty"]))
   obj = jnp.where(jnp.abs(v("cutx") - w("cuty")) < 0.14, 250.0, obj)
-  obj = jnp.where(w("band"), c(jnp.where(liquid == O.LIQUID_WATER, 240.0, 20.0)), obj)
-  obj = jnp.where(v("door"), 12.0, obj)
-  obj = jnp.where(v("lx") & w("ly"), 255.0, obj)
+  obj = jnp.where(w("band"), jnp.where(c(liquid == O.LIQUID_WATER), 0.6 * obj + 100.0,
+                                        0.3 * obj), obj)
+  obj = jnp.where(v("door"), 0.3 * obj, obj)
+  obj = jnp.where(v("lx") & w("ly"), 0.5 * obj + 128.0, obj)
   # The first content's own silhouette at 0.45 scale in the lower middle, its own shade.
   cr = v("kx") + w("ky")
   child_shade = jnp.where(info["child_cooked"], 0.6, 1.0) * info["child_shade"]

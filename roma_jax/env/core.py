@@ -256,9 +256,9 @@ def _varied_info(config: EnvConfig, state: EnvState, info: dict, rows, j, mask, 
   scale = jnp.where(occ, jnp.maximum(dist_k, 0.75) / jnp.maximum(dist_k, 1e-6), 0.0)
   occ_x = take(dx) / r * scale                     # never centred on the object: partial
   occ_y = take(dy) / r * scale
-  occ_r = jnp.minimum(take(r[None, :]) / r, 0.8)
+  occ_r = jnp.minimum(take(r[None, :]) / r, 0.6)
   surface = jnp.where(info["parent"] >= 0, mine[:, LOOK_DIM + 1], info["surface"])
-  surface = jnp.where(picked, 200.0, surface)
+  surface = jnp.where(picked, state.light[2], surface)
   child_look = jnp.where(info["child_type"] >= 0, mine[:, LOOK_DIM], 0.0)
   gain, bias = state.light[0], state.light[1]
   out = dict(info, view_deg=view_deg, elev_rel=elev_rel, cut_x=cut_x, cut_y=cut_y,
@@ -327,7 +327,7 @@ def reset(config: EnvConfig, key, params: EnvParams):
 def _episode_look(config: EnvConfig, key, num_objects: int):
   if config.appearance == "varied":
     return appearance.draw_look(key, num_objects)
-  return jnp.zeros((num_objects, LOOK_DIM)), jnp.array([1.0, 0.0])
+  return jnp.zeros((num_objects, LOOK_DIM)), jnp.array([1.0, 0.0, 200.0])
 
 
 def build_reset_cache(config: EnvConfig, params: EnvParams) -> ResetCache:
@@ -343,7 +343,7 @@ def build_reset_cache(config: EnvConfig, params: EnvParams) -> ResetCache:
                      visible_mask=jnp.zeros((n,), bool), visible_dist=jnp.zeros((n,)),
                      success=jnp.bool_(False),
                      look=jnp.zeros((params.init_objects.alive.shape[0], LOOK_DIM)),
-                     light=jnp.array([1.0, 0.0]))
+                     light=jnp.array([1.0, 0.0, 200.0]))
     return observe(config, params, state)
 
   obs, idx, mask, dist = jax.vmap(one)(cells)

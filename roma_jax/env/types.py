@@ -170,7 +170,7 @@ class EnvState:
   visible_dist: chex.Array   # float32 [N_max]
   success: chex.Array        # bool: task predicate holds
   look: chex.Array           # float32 [N, LOOK_DIM]: per-object look of this episode
-  light: chex.Array          # float32 [2]: this episode's lighting gain and bias
+  light: chex.Array          # float32 [3]: this episode's lighting gain, bias, hand shade
 
 
 @struct.dataclass
