@@ -311,8 +311,8 @@ def reset_timestep(state: EnvState, obs: Observation) -> TimeStep:
 def reset(config: EnvConfig, key, params: EnvParams):
   state = initial_state(config, key, params)
   render = lambda: observe(config, params, state, reset_observation_key(key))
-  # A varied look differs per episode, so the first observation is always rendered.
-  if params.reset_cache is None or config.appearance != "legacy":
+  # A varied look differs per episode, so its first pixels are always rendered.
+  if params.reset_cache is None or (config.pixels and config.appearance != "legacy"):
     obs, idx, mask, dist = render()
   else:
     c = params.reset_cache
