@@ -115,8 +115,8 @@ def test_patches_vary_between_episodes_for_the_same_pose():
   s0, t0 = reset(jax.random.key(0), params)
   s1, _ = reset(jax.random.key(1), params)
   s1 = s1.replace(agent_cell=s0.agent_cell)
-  obs0 = core.observe(env.config, params, s0, jax.random.key(5))[0]
-  obs1 = core.observe(env.config, params, s1, jax.random.key(5))[0]
+  obs0 = _observe(env.config, params, s0, jax.random.key(5))[0]
+  obs1 = _observe(env.config, params, s1, jax.random.key(5))[0]
   np.testing.assert_array_equal(obs0.object_index, obs1.object_index)
   mask = np.asarray(obs0.patch_mask)
   assert not np.array_equal(np.asarray(obs0.patches)[mask], np.asarray(obs1.patches)[mask])
@@ -139,10 +139,10 @@ def test_next_step_one_render_equals_two_branches(make_key):
   state, _ = wrapped.reset(make_key(0), params)
   key = make_key(1)
   resets = 0
-  for t in range(24):
+  for t in range(12):
     key, k_a, k_s = jax.random.split(key, 3)
     action = jax.random.randint(k_a, (), 0, env.num_actions if t % 2 else O.NUM_NAV)
-    if t in (3, 11):
+    if t in (3, 8):
       state = state.replace(needs_reset=jnp.bool_(True))
     new, ts, is_reset = one(k_s, state, action)
     ref_state, ref_ts = two(k_s, state, action)

@@ -116,7 +116,6 @@ class ProbeConfig:
   batch_size: Optional[int] = None  # adam only: minibatch size (None: full batch)
   weight_decays: tuple = (0.0, 1e-5, 1e-4, 1e-3)   # the grid (L2 coefficient)
   validation_fraction: float = 0.2  # of the training episodes
-  balanced: bool = True           # draw batches uniformly over categories, not patches
 
   def __post_init__(self):
     if self.optimizer not in OPTIMIZERS:
@@ -322,8 +321,7 @@ def probe_features(train: PatchDataset, test: PatchDataset, train_x, test_x,
 
 # ---------------------------------------------------------------------- feature maps
 class SmallCNN(nn.Module):
-  """3x3 stride-2 convs (by default two, 16 and 32 channels, SAME) and a dense layer,
-  Leaky ReLU."""
+  """Two 3x3 stride-2 convs (16, 32 channels, SAME) and a dense layer, Leaky ReLU."""
   channels: tuple = (16, 32)
   out_dim: int = 128
 
@@ -333,11 +331,6 @@ class SmallCNN(nn.Module):
     for c in self.channels:
       x = nn.leaky_relu(nn.Conv(c, (3, 3), (2, 2), padding="SAME")(x))
     return nn.leaky_relu(nn.Dense(self.out_dim)(x.reshape((x.shape[0], -1))))
-
-
-# The learnable ceiling: three 3x3 stride-2 convs (32, 64, 64), still a small CNN
-# (about 80K parameters at 16x16); the random-CNN control keeps SmallCNN's defaults.
-SUPERVISED_CNN = SmallCNN(channels=(32, 64, 64))
 
 
 class PixelMLP(nn.Module):
@@ -408,12 +401,11 @@ class SupervisedConfig:
   patience: int = 8               # checks without a better validation loss before stopping
   max_steps: int = 10_000         # the cap
   validation_fraction: float = 0.2  # of the training episodes
-  balanced: bool = True           # draw batches uniformly over categories, not patches
 
 
 @functools.partial(jax.jit, static_argnames=("model", "tx", "steps", "batch_size"))
-def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, row_p, key, model, tx,
-                 steps, batch_size):
+def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, key, model, tx, steps,
+                 batch_size):
   def loss_fn(p, xb, yc, ys, ws):
     _, cat, st = model.apply(p, xb)
     ce = jnp.mean(optax.softmax_cross_entropy_with_integer_labels(cat, yc))
@@ -423,7 +415,7 @@ def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, row_p, key, mode
 
   def step(carry, k):
     p, s = carry
-    rows = jax.random.choice(k, x.shape[0], (batch_size,), p=row_p)
+    rows = jax.random.randint(k, (batch_size,), 0, x.shape[0])
     g = jax.grad(loss_fn)(p, x[rows], y_cat[rows], y_state[rows], w_state[rows])
     u, s = tx.update(g, s, p)
     return (optax.apply_updates(p, u), s), None
@@ -454,11 +446,6 @@ def train_supervised(encoder: nn.Module, train: PatchDataset,
                          jnp.asarray(train.states[rows], jnp.float32),
                          jnp.asarray(type_ok[train.category[rows]], jnp.float32))
   xf, xv = arrays(fit), arrays(~fit)
-  # Rare types (a potato is in 2 of the 9 tasks) get as many draws as common ones.
-  counts = np.bincount(train.category[fit], minlength=O.NUM_TYPES)
-  row_p = (1.0 / counts[train.category[fit]] if config.balanced
-           else np.ones(int(fit.sum())))
-  row_p = jnp.asarray(row_p / row_p.sum(), jnp.float32)
   key = jax.random.PRNGKey(seed)
   k_init, key = jax.random.split(key)
   params = model.init(k_init, xf[0][:1])
@@ -469,7 +456,7 @@ def train_supervised(encoder: nn.Module, train: PatchDataset,
   while step < config.max_steps and since < config.patience:
     key, k = jax.random.split(key)
     n = min(config.eval_every, config.max_steps - step)
-    params, opt_state = _train_chunk(params, opt_state, *xf, row_p, k, model, tx, n,
+    params, opt_state = _train_chunk(params, opt_state, *xf, k, model, tx, n,
                                      config.batch_size)
     step += n
     loss = float(_val_loss(params, *xv, model))
@@ -520,7 +507,7 @@ def probe_all(train: PatchDataset, test: PatchDataset, network_preset: str = "cp
     elif name == "random CNN":
       maps = functools.partial(random_encoder, SmallCNN(), seed=seed)
     else:
-      encoder = SUPERVISED_CNN if name == "supervised CNN" else PixelMLP()
+      encoder = SmallCNN() if name == "supervised CNN" else PixelMLP()
       maps, info = train_supervised(encoder, train, supervised, seed=seed)
       logits = _log_softmax(info.pop("category_logits")(test.patches))
       extra.update(training={k: v for k, v in info.items() if k != "history"},
