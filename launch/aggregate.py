@@ -19,7 +19,9 @@ Reads <results_dir>/<task>/<agent>/seed_<k>.csv (an agent named in --agent_dirs 
                                     success, % of the reference's AUC with its 95% bootstrap
                                     interval, steps to --threshold), then every statistic,
                                     over every task with runs (--tasks only limits which
-                                    task folders are rewritten);
+                                    task folders are rewritten), then --paired: agent A's
+                                    lead over agent B in % of the reference's AUC, paired
+                                    by seed, per task and over all tasks (mean, sd, se);
   <results_dir>/curves.png          one panel per task, every agent's mean +- SE curve.
 The statistics are roma_jax.analysis.curves.
 """
@@ -51,6 +53,8 @@ flags.DEFINE_list("agent_dirs", [], "Comma-separated agent=folder pairs: that ag
                   "roma=results/archive/b. --results_dir is still where the tables and plots "
                   "are written, and needs no runs of its own.")
 flags.DEFINE_float("threshold", 0.9, "Success rate for 'steps to threshold'.")
+flags.DEFINE_list("paired", ["roma:rodqn"], "Comma-separated A:B agent pairs whose paired "
+                  "per-seed difference of % of the reference's AUC the summary reports.")
 
 _ORDER = ("gt", "roma", "rodqn")  # table order after the reference; others alphabetically
 _RESAMPLES, _CONFIDENCE, _BOOT_SEED = 2000, 0.95, 0
@@ -289,6 +293,65 @@ def _notes(stats: list[AgentStats], reference: str, threshold: float,
   return "\n".join(lines)
 
 
+def parse_pairs(pairs: list[str]) -> list[tuple[str, str]]:
+  """[(A, B)] from "A:B" strings; ValueError naming a malformed one."""
+  out = []
+  for pair in pairs:
+    a, sep, b = pair.partition(":")
+    if not sep or not a or not b or a == b:
+      raise ValueError(f"--paired: {pair!r} is not A:B with two different agent names")
+    out.append((a, b))
+  return out
+
+
+def paired_section(results_dir: str, tasks: list[str], reference: str,
+                   pairs: list[tuple[str, str]], agent_dirs: dict[str, str]) -> list[str]:
+  """Markdown lines: per pair, one row per task (and all tasks pooled) of A's % of the
+  reference's AUC minus B's, paired by seed (analysis.paired), over the seeds all three
+  agents have, up to the last evaluation point they share. Tasks lacking one of the three
+  agents are left out."""
+  from roma_jax.analysis import paired as P
+  lines = []
+  for a, b in pairs:
+    rows, pooled = [], []
+    for task in tasks:
+      folders = [os.path.join(agent_dirs.get(x, results_dir), task, x) for x in (reference, a, b)]
+      if not all(os.path.isdir(f) for f in folders):
+        continue
+      runs = [P.read_seed_curves(f) for f in folders]
+      seeds = sorted(set.intersection(*(set(r) for r in runs)))
+      if not seeds:
+        continue
+      last = min(int(r[s][0][-1]) for r in runs for s in seeds)
+      share = P.paired_shares([tuple(folders)], seeds, last)
+      d = [r.difference for r in share]
+      pooled += d
+      m = P.summarize_differences(d)
+      rows.append([task, ",".join(map(str, seeds)), f"{last:,}",
+                   f"{np.mean([r.share_a for r in share]):.1f}%",
+                   f"{np.mean([r.share_b for r in share]):.1f}%", f"{m['mean']:+.1f}",
+                   _num(m["sd"]), _num(m["se"]), f"{m['a_ahead']}/{m['pairs']}"])
+    if not rows:
+      continue
+    if len(rows) > 1:
+      m = P.summarize_differences(pooled)
+      rows.append(["all tasks", f"{len(pooled)} pairs", "", "", "", f"{m['mean']:+.1f}",
+                   _num(m["sd"]), _num(m["se"]), f"{m['a_ahead']}/{m['pairs']}"])
+    lines += ["", f"## {a} against {b}, paired by seed", "",
+              f"Each seed's area under its success curve as % of {reference}'s area on the "
+              f"same seed, up to the last evaluation all three share; the difference "
+              f"{a} - {b} per seed, its mean, sd (ddof=1) and standard error sd / sqrt(pairs)."
+              " \"all tasks\" pools every (task, seed) pair.", "",
+              _table(["task", "seeds", "up to env steps", f"{a} % of {reference}",
+                      f"{b} % of {reference}", f"{a} - {b} (points)", "sd", "se",
+                      f"seeds {a} ahead"], rows)]
+  return lines
+
+
+def _num(x: float) -> str:
+  return "n/a" if not np.isfinite(x) else f"{x:.1f}"
+
+
 def _write(path: str, text: str) -> None:
   tmp = path + ".tmp"
   with open(tmp, "w") as f:
@@ -396,6 +459,10 @@ def main(argv):
   if reference in agent_dirs and reference_dir is not None:
     raise app.UsageError(f"--reference_dir and --agent_dirs both say where {reference} is "
                          f"read from ({reference_dir}, {agent_dirs[reference]}): give one")
+  try:
+    pairs = parse_pairs(FLAGS.paired)
+  except ValueError as e:
+    raise app.UsageError(str(e))
   if agent_dirs:
     os.makedirs(results_dir, exist_ok=True)  # the output folder may hold no runs
   where = results_dir + "".join(f", {a} from {d}" for a, d in agent_dirs.items())
@@ -468,6 +535,10 @@ def main(argv):
          f"Details, notes and curves in `<task>/summary.md`. "
          f"% of {reference} AUC compares both agents over the evaluation points they share "
          "(same x range).", "", _table(["task"] + header, all_rows)]
+  try:
+    md += paired_section(results_dir, found, reference, pairs, agent_dirs)
+  except ValueError as e:
+    sys.exit(f"launch.aggregate: {e}")
   _write(os.path.join(results_dir, "summary.md"), "\n".join(md) + "\n")
   print(f"summary of {len(found)} task(s) -> {os.path.join(results_dir, 'summary.md')}")
 

@@ -48,7 +48,7 @@ class TrainConfig:
   """Everything a run depends on; the defaults are the paper's (Table 3, App. C.1)."""
   task: str = _f("toast_bread", "Grid Kitchen task (TASK_NAMES)")
   agent: str = _f("roma", "roma | rodqn | gt (sec. 5.1)")
-  preset: str = _f("cpu", "env and network sizes: cpu | paper")
+  preset: str = _f("cpu", "env and network sizes: cpu | paper | varied (16x16 varied patches)")
   randomize_layout: bool = _f(False, "random object placements every episode")
   num_envs: int = _f(10, "parallel environments per seed (C.1)")
   collect_steps: int = _f(500, "steps per env per collection: T = num_envs x this (C.1)")

@@ -195,7 +195,7 @@ def _run_aggregate(**flag_values):
 def _table_rows(path):
   """{first cell(s): cells} of the markdown table rows in `path`."""
   rows = {}
-  for line in open(path).read().splitlines():
+  for line in open(path).read().split("paired by seed")[0].splitlines():
     cells = [c.strip() for c in line.strip().strip("|").split("|")]
     if line.startswith("| ") and cells[0] not in ("agent", "task"):
       rows[tuple(cells[:2]) if cells[0] in ("toast_bread", "fill_cup") else cells[0]] = cells
@@ -385,6 +385,26 @@ def test_aggregate_draws_the_other_folders_reference(synthetic_results, tmp_path
   np.testing.assert_allclose(ref.mean, np.mean(gt_curves, axis=0))
   assert ref.pct_ref == pytest.approx(100.0)
   assert aggregate.reference_curve(str(tuning), "toast_bread", "gt", 0.9) is None
+
+
+def test_aggregate_pairs_roma_with_rodqn_by_seed(synthetic_results):
+  """The summary's paired section: per seed, roma's and rodqn's areas up to 200 steps (the
+  last point all three share) as % of gt's on that seed. By hand, seed 0: gt 0.45, roma
+  0.225 (50.0%), rodqn 0.2 (44.4%); seed 1: 0.5, 0.275 (55.0%), 0.3 (60.0%); seed 2: 0.55, 45.5%, 45.5%.
+  fill_cup has no rodqn and is left out."""
+  _run_aggregate(results_dir=str(synthetic_results))
+  text = (synthetic_results / "summary.md").read_text()
+  section = text[text.index("## roma against rodqn, paired by seed"):]
+  rows = [[c.strip() for c in line.strip("|").split("|")] for line in section.splitlines()
+          if line.startswith("| ") and not line.startswith("| task")]
+  diffs = [100 * (0.225 - 0.2) / 0.45, 100 * (0.275 - 0.3) / 0.5, 0.0]
+  sd = np.std(diffs, ddof=1)
+  assert rows == [["toast_bread", "0,1,2", "200", f"{np.mean([50, 55, 50 / 1.1]):.1f}%",
+                   f"{np.mean([40 / 0.9, 60, 50 / 1.1]):.1f}%", f"{np.mean(diffs):+.1f}",
+                   f"{sd:.1f}", f"{sd / np.sqrt(3):.1f}", "1/3"]]
+  from absl import app
+  with pytest.raises(app.UsageError, match="not A:B"):
+    _run_aggregate(results_dir=str(synthetic_results), paired=["roma"])
 
 
 def _write_seed_curve(folder, seed, success):
