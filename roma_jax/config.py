@@ -28,7 +28,7 @@ from typing import Optional
 # The names validate() accepts. The modules that implement them hold the same tuples
 # (tests/test_config.py checks that they agree); these are importable without jax.
 AGENTS = ("roma", "rodqn", "gt")                                # agent.networks.AGENTS
-PRESETS = ("cpu", "paper", "varied")                                    # env.PRESETS, NETWORK_PRESETS
+PRESETS = ("cpu", "paper", "varied")                          # env.PRESETS, NETWORK_PRESETS
 ATTENTION_NORMS = ("none", "qk_layer_norm", "logit_soft_cap")   # agent.networks
 MODEL_KERNELS = ("dot", "cosine")                               # agent.objectives
 TASK_NAMES = (                                                  # env.tasks.TASK_NAMES

@@ -390,7 +390,8 @@ def test_aggregate_draws_the_other_folders_reference(synthetic_results, tmp_path
 def test_aggregate_pairs_roma_with_rodqn_by_seed(synthetic_results):
   """The summary's paired section: per seed, roma's and rodqn's areas up to 200 steps (the
   last point all three share) as % of gt's on that seed. By hand, seed 0: gt 0.45, roma
-  0.225 (50.0%), rodqn 0.2 (44.4%); seed 1: 0.5, 0.275 (55.0%), 0.3 (60.0%); seed 2: 0.55, 45.5%, 45.5%.
+  0.225 (50.0%), rodqn 0.2 (44.4%); seed 1: 0.5, 0.275 (55.0%), 0.3 (60.0%); seed 2: 0.55,
+  45.5%, 45.5%.
   fill_cup has no rodqn and is left out."""
   _run_aggregate(results_dir=str(synthetic_results))
   text = (synthetic_results / "summary.md").read_text()

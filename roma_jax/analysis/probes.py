@@ -401,11 +401,13 @@ class SupervisedConfig:
   patience: int = 8               # checks without a better validation loss before stopping
   max_steps: int = 10_000         # the cap
   validation_fraction: float = 0.2  # of the training episodes
+  balanced: bool = False          # batches draw a type uniformly, then one of its patches
 
 
-@functools.partial(jax.jit, static_argnames=("model", "tx", "steps", "batch_size"))
-def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, key, model, tx, steps,
-                 batch_size):
+@functools.partial(jax.jit, static_argnames=("model", "tx", "steps", "batch_size",
+                                             "balanced"))
+def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, sampler, key, model, tx,
+                 steps, batch_size, balanced):
   def loss_fn(p, xb, yc, ys, ws):
     _, cat, st = model.apply(p, xb)
     ce = jnp.mean(optax.softmax_cross_entropy_with_integer_labels(cat, yc))
@@ -413,9 +415,19 @@ def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, key, model, tx, 
         jnp.sum(ws), 1.0)
     return ce + bce
 
+  def draw(k):
+    if not balanced:
+      return jax.random.randint(k, (batch_size,), 0, x.shape[0])
+    # sampler: rows sorted by type, each present type's first index and count.
+    order, starts, counts = sampler
+    kc, kr = jax.random.split(k)
+    c = jax.random.randint(kc, (batch_size,), 0, starts.shape[0])
+    within = jnp.floor(jax.random.uniform(kr, (batch_size,)) * counts[c]).astype(jnp.int32)
+    return order[starts[c] + jnp.minimum(within, counts[c] - 1)]
+
   def step(carry, k):
     p, s = carry
-    rows = jax.random.randint(k, (batch_size,), 0, x.shape[0])
+    rows = draw(k)
     g = jax.grad(loss_fn)(p, x[rows], y_cat[rows], y_state[rows], w_state[rows])
     u, s = tx.update(g, s, p)
     return (optax.apply_updates(p, u), s), None
@@ -446,6 +458,11 @@ def train_supervised(encoder: nn.Module, train: PatchDataset,
                          jnp.asarray(train.states[rows], jnp.float32),
                          jnp.asarray(type_ok[train.category[rows]], jnp.float32))
   xf, xv = arrays(fit), arrays(~fit)
+  # Balanced batches: rare types (a potato is in 2 of the 9 tasks) drawn as often as others.
+  cat_fit = train.category[fit]
+  order = np.argsort(cat_fit, kind="stable")
+  _, starts, counts = np.unique(cat_fit[order], return_index=True, return_counts=True)
+  sampler = tuple(jnp.asarray(a, jnp.int32) for a in (order, starts, counts))
   key = jax.random.PRNGKey(seed)
   k_init, key = jax.random.split(key)
   params = model.init(k_init, xf[0][:1])
@@ -456,8 +473,8 @@ def train_supervised(encoder: nn.Module, train: PatchDataset,
   while step < config.max_steps and since < config.patience:
     key, k = jax.random.split(key)
     n = min(config.eval_every, config.max_steps - step)
-    params, opt_state = _train_chunk(params, opt_state, *xf, k, model, tx, n,
-                                     config.batch_size)
+    params, opt_state = _train_chunk(params, opt_state, *xf, sampler, k, model, tx, n,
+                                     config.batch_size, config.balanced)
     step += n
     loss = float(_val_loss(params, *xv, model))
     history.append((step, loss))
