@@ -113,6 +113,11 @@ def setup(agent):
   return config, trainer, state, batch, key
 
 
+# The tests that read setup() keep to one xdist worker, so that each agent's setup (three
+# train steps and their compiles) is built once per session, not once per worker.
+on_the_setup_worker = pytest.mark.xdist_group("equality_setup")
+
+
 def bounds(trainer):
   env = trainer.env.config
   return objectives.return_bounds(env.success_reward, env.step_penalty, trainer.config.gamma)
@@ -139,6 +144,7 @@ def value_and_grad(fn, params):
   return jax.jit(jax.value_and_grad(fn, has_aux=True))(params)
 
 
+@on_the_setup_worker
 @pytest.mark.parametrize("agent", ["roma", "gt"])
 def test_network_equals_the_concatenating_reference(agent):
   config, trainer, state, batch, _ = setup(agent)
@@ -154,6 +160,7 @@ def test_network_equals_the_concatenating_reference(agent):
   assert rel_error(model(trainer.network), model(reference)) < RTOL
 
 
+@on_the_setup_worker
 @pytest.mark.parametrize("agent", ["roma", "gt"])  # rodqn: roma's network without L_model
 def test_update_equals_the_reference_at_every_width_that_holds_the_batch(agent):
   config, trainer, state, batch, key = setup(agent)
@@ -169,6 +176,7 @@ def test_update_equals_the_reference_at_every_width_that_holds_the_batch(agent):
     assert_same_update(got, want)
 
 
+@on_the_setup_worker
 def test_a_width_below_the_batch_fill_changes_the_update():
   config, trainer, state, batch, key = setup("roma")
   fill = int(learner.batch_fill(batch))
@@ -190,6 +198,7 @@ def test_slot_widths():
     config.replace(slot_buckets=0).validate()
 
 
+@on_the_setup_worker
 def test_gradient_step_runs_at_the_narrowest_width_that_holds_the_batch():
   config, trainer, state, batch, key = setup("roma")
   fill = int(learner.batch_fill(batch))
@@ -216,6 +225,7 @@ def test_trimmed_negatives_are_the_full_width_ones():
   np.testing.assert_array_equal(has[:, :8], has_cut)
 
 
+@on_the_setup_worker
 def test_blocked_priority_sampling_equals_the_flat_cumulative_sum():
   config, trainer, state, _, _ = setup("gt")
   buffer = state.buffer
@@ -235,6 +245,7 @@ def test_blocked_priority_sampling_equals_the_flat_cumulative_sum():
       np.testing.assert_allclose(flat[2], blocked[2], rtol=1e-5)
 
 
+@on_the_setup_worker
 def test_blocked_priority_updates_equal_the_flat_ones():
   config, trainer, state, _, _ = setup("gt")
   buffer = state.buffer
