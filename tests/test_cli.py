@@ -21,10 +21,12 @@ from roma_jax import config as config_lib
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _ENV = dict(os.environ, PYTHONPATH=os.pathsep.join(
     [_ROOT] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
-# A tiny gt run on an easy task: 2 envs x 16 steps = 32 samples per collection.
+# A tiny gt run on an easy task: 2 envs x 16 steps = 32 samples per collection, the
+# update at every slot (slot_buckets=1: one compile of it instead of four).
 _TINY = ["--task=make_coffee_nt", "--agent=gt", "--setting=paper", "--set=num_envs=2",
          "--set=collect_steps=16", "--set=updates_per_collect=4", "--set=batch_size=8",
-         "--set=replay_capacity=256", "--set=eval_every=32", "--set=eval_frames=32"]
+         "--set=replay_capacity=256", "--set=eval_every=32", "--set=eval_frames=32",
+         "--set=slot_buckets=1"]
 
 
 def _train(cwd, *args, timeout=120):

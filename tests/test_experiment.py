@@ -21,13 +21,14 @@ from roma_jax import config as config_lib
 from roma_jax import train
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# tests/test_train.py's tiny launcher config, gt (the quickest agent to compile).
+# tests/test_train.py's tiny launcher config, gt (the quickest agent to compile), with
+# slot_buckets=1 (one compile of the update instead of four; the widths are compute only).
 TINY = train.TrainConfig(task="make_coffee_nt", agent="gt", num_envs=2, collect_steps=16,
                          updates_per_collect=4, batch_size=8, replay_capacity=256,
-                         eval_every=32, eval_frames=32, total_steps=64)
+                         eval_every=32, eval_frames=32, total_steps=64, slot_buckets=1)
 _SET = [f"--set={k}={getattr(TINY, k)}" for k in (
     "num_envs", "collect_steps", "updates_per_collect", "batch_size", "replay_capacity",
-    "eval_every", "eval_frames")]
+    "eval_every", "eval_frames", "slot_buckets")]
 
 
 def _experiment(root, *args, total_steps=64, sets=_SET, timeout=300):
