@@ -58,14 +58,13 @@ def test_n_step_targets_change_the_updates_only(trainer):
   # Same key, n_step 3 against 1: collection in the first step is the same (same initial
   # params), the updates differ, and the roma train step (object model on s_{t+1}, DQN on
   # s_{t+L}) compiles once with finite losses.
+  # The first step's state is kept from the traced-once step (no second trace of it).
   three = train.make_train(TINY.replace(n_step=3))
   step = jax.jit(chex.assert_max_traces(three.train_step, n=1))
-  state = jax.jit(three.init)(jax.random.key(0))
-  for _ in range(2):
-    state, metrics = step(state)
+  first, _ = step(jax.jit(three.init)(jax.random.key(0)))
+  state, metrics = step(first)
   assert np.isfinite(float(metrics["dqn_loss"])) and np.isfinite(float(metrics["model_loss"]))
   one, _ = jax.jit(trainer.train_step)(jax.jit(trainer.init)(jax.random.key(0)))
-  first, _ = jax.jit(three.train_step)(jax.jit(three.init)(jax.random.key(0)))
   np.testing.assert_array_equal(np.asarray(first.buffer.action), np.asarray(one.buffer.action))
   differ = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), first.params, one.params)
   assert any(jax.tree.leaves(differ))
@@ -386,10 +385,11 @@ def test_checkpoint_without_the_priority_or_with_the_oracle_field_restores(
 
 
 # ----------------------------------------------------------------------- launcher
+# TINY's values (slot_buckets=1: one compile of the update instead of four).
 _LAUNCH_FLAGS = dict(task="make_coffee_nt", agent="roma", setting="paper", checkpoint_every=32,
                      set=["num_envs=2", "collect_steps=16", "updates_per_collect=4",
                           "batch_size=8", "replay_capacity=256", "eval_every=32",
-                          "eval_frames=32"])
+                          "eval_frames=32", "slot_buckets=1"])
 
 
 def _run_launcher(**flag_values):
@@ -514,9 +514,10 @@ _SHARDED_SCRIPT = r"""
 import jax, jax.numpy as jnp, numpy as np, chex
 from roma_jax import train
 assert len(jax.devices()) == 2, jax.devices()
+# 2 slot widths: the update's lax.switch inside shard_map, at half the default 4's branches.
 config = train.TrainConfig(task="make_coffee_nt", agent="rodqn", num_envs=2, collect_steps=8,
                            updates_per_collect=2, batch_size=4, replay_capacity=64,
-                           eval_every=16, eval_frames=16, total_steps=32)
+                           eval_every=16, eval_frames=16, total_steps=32, slot_buckets=2)
 trainer = train.make_train(config)
 keys = jax.vmap(jax.random.key)(jnp.arange(2, dtype=jnp.uint32))
 state = jax.jit(jax.vmap(trainer.init))(keys)
