@@ -560,16 +560,20 @@ def test_positive_match_rates_use_object_indices():
 
 @pytest.mark.long_running
 def test_training_lifts_success_above_random_on_an_nt_task():
-  """Behaviour: the gt agent learns toast_bread_nt (no transport) within 50K samples,
+  """Behaviour: the gt agent learns toast_bread_nt (no transport) within 40K samples,
   well above the random policy's success rate; both are measured here.
 
   The paper's protocol except the budget and target smoothing 0.005: with Table 3's
   0.00067 the run learns more slowly and later collapses
   (docs/notebook/notebook.md). Two seeds are trained together (vmapped) and
-  their mean is checked, because when a single seed first sees the reward is luck."""
+  their mean is checked, because when a single seed first sees the reward is luck.
+  The update runs at every slot (slot_buckets=1, compute only): one compile of it, not
+  four. On the 2-core AMD EPYC: random 0.165, trained 0.475 at 40K (0.632 at 50K; 0.396 at
+  40K with the 4 default widths' float rounding); with learning_rate 1e-9, 0.016."""
   # 20K evaluation frames (40 episodes per seed) so that the rates are not too coarse.
-  config = train.TrainConfig(task="toast_bread_nt", agent="gt", total_steps=50_000,
-                             learning_rate=1e-4, target_smoothing=0.005, eval_frames=20_000)
+  config = train.TrainConfig(task="toast_bread_nt", agent="gt", total_steps=40_000,
+                             learning_rate=1e-4, target_smoothing=0.005, eval_frames=20_000,
+                             slot_buckets=1)
   trainer = train.make_train(config)
   keys = jax.vmap(jax.random.key)(jnp.arange(2, dtype=jnp.uint32))
   eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
