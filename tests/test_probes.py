@@ -165,3 +165,18 @@ def test_the_command_writes_json_and_markdown(tmp_path):
   bad = subprocess.run([sys.executable, "-m", "launch.probe_appearance", "--preset=huge"],
                        cwd=root, capture_output=True, text=True, timeout=300)
   assert bad.returncode == 2 and "--preset='huge' is not one of: cpu, paper" in bad.stderr
+
+
+def test_balanced_rows_draw_every_type_equally():
+  """SupervisedConfig.balanced: with 990 rows of type 3 and 10 of type 7, balanced draws
+  give each type about half the batch; plain draws follow the rows (about 1% type 7)."""
+  import jax
+  category = np.array([3] * 990 + [7] * 10)[np.random.default_rng(0).permutation(1000)]
+  sampler = probes.make_sampler(category)
+  key = jax.random.PRNGKey(0)
+  rows = np.asarray(probes.draw_rows(key, 1000, sampler, 20_000, True))
+  drawn = category[rows]
+  assert set(drawn) == {3, 7} and abs(np.mean(drawn == 7) - 0.5) < 0.02
+  assert len(np.unique(rows[drawn == 7])) == 10   # every row of the rare type is drawn
+  plain = category[np.asarray(probes.draw_rows(key, 1000, sampler, 20_000, False))]
+  assert abs(np.mean(plain == 7) - 0.01) < 0.005

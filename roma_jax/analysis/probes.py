@@ -404,6 +404,25 @@ class SupervisedConfig:
   balanced: bool = False          # batches draw a type uniformly, then one of its patches
 
 
+def make_sampler(category: np.ndarray):
+  """(rows sorted by type, each present type's first index there, its count): int32."""
+  order = np.argsort(category, kind="stable")
+  _, starts, counts = np.unique(category[order], return_index=True, return_counts=True)
+  return tuple(jnp.asarray(a, jnp.int32) for a in (order, starts, counts))
+
+
+def draw_rows(key, num_rows: int, sampler, batch_size: int, balanced: bool):
+  """[batch_size] row indices: uniform over the rows, or (balanced) a present type drawn
+  uniformly, then one of its rows uniformly."""
+  if not balanced:
+    return jax.random.randint(key, (batch_size,), 0, num_rows)
+  order, starts, counts = sampler
+  kc, kr = jax.random.split(key)
+  c = jax.random.randint(kc, (batch_size,), 0, starts.shape[0])
+  within = jnp.floor(jax.random.uniform(kr, (batch_size,)) * counts[c]).astype(jnp.int32)
+  return order[starts[c] + jnp.minimum(within, counts[c] - 1)]
+
+
 @functools.partial(jax.jit, static_argnames=("model", "tx", "steps", "batch_size",
                                              "balanced"))
 def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, sampler, key, model, tx,
@@ -415,19 +434,9 @@ def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, sampler, key, mo
         jnp.sum(ws), 1.0)
     return ce + bce
 
-  def draw(k):
-    if not balanced:
-      return jax.random.randint(k, (batch_size,), 0, x.shape[0])
-    # sampler: rows sorted by type, each present type's first index and count.
-    order, starts, counts = sampler
-    kc, kr = jax.random.split(k)
-    c = jax.random.randint(kc, (batch_size,), 0, starts.shape[0])
-    within = jnp.floor(jax.random.uniform(kr, (batch_size,)) * counts[c]).astype(jnp.int32)
-    return order[starts[c] + jnp.minimum(within, counts[c] - 1)]
-
   def step(carry, k):
     p, s = carry
-    rows = draw(k)
+    rows = draw_rows(k, x.shape[0], sampler, batch_size, balanced)
     g = jax.grad(loss_fn)(p, x[rows], y_cat[rows], y_state[rows], w_state[rows])
     u, s = tx.update(g, s, p)
     return (optax.apply_updates(p, u), s), None
@@ -459,10 +468,7 @@ def train_supervised(encoder: nn.Module, train: PatchDataset,
                          jnp.asarray(type_ok[train.category[rows]], jnp.float32))
   xf, xv = arrays(fit), arrays(~fit)
   # Balanced batches: rare types (a potato is in 2 of the 9 tasks) drawn as often as others.
-  cat_fit = train.category[fit]
-  order = np.argsort(cat_fit, kind="stable")
-  _, starts, counts = np.unique(cat_fit[order], return_index=True, return_counts=True)
-  sampler = tuple(jnp.asarray(a, jnp.int32) for a in (order, starts, counts))
+  sampler = make_sampler(train.category[fit])
   key = jax.random.PRNGKey(seed)
   k_init, key = jax.random.split(key)
   params = model.init(k_init, xf[0][:1])
