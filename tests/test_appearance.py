@@ -84,9 +84,15 @@ def test_look_is_per_episode_and_shared_by_all_types():
   assert gain.std() > 0.1
 
 
-def test_every_type_has_its_own_silhouette_and_texture():
-  styles = [tuple(np.round(s, 4)) for s in appearance.STYLES[:, :5]]
-  assert len(set(styles)) == O.NUM_TYPES
+def test_any_two_types_differ_in_two_cues_or_more():
+  styles = np.round(appearance.STYLES, 4)                 # [types, 6 cues]
+  assert styles.shape == (O.NUM_TYPES, 6)
+  differ = (styles[:, None] != styles[None]).sum(-1)
+  np.fill_diagonal(differ, 99)
+  assert differ.min() >= 2
+  # No texture angle is the mirror image of another type's (the back view mirrors x).
+  angles = set(np.round(np.rad2deg(appearance.STYLES[:, 3])).astype(int))
+  assert not any((180 - a) % 180 in angles for a in angles if a % 90)
 
 
 def test_sin_approximation():

@@ -4,9 +4,10 @@ In AI2-THOR no two crops of an object are equal. Here every patch is drawn analy
 from parameters that vary continuously (docs/environment.md, "Appearance"):
 
 - per type (fixed): a silhouette (a superellipse |x|^p + |y|^p < 1 of its own exponent
-  and aspect, maybe with a hole) and a stripe texture of its own orientation and
-  frequency; no two types share both. The type is told by shape and texture, never by
-  a grey level;
+  and aspect, maybe with a hole), a stripe texture of its own orientation and
+  frequency, and a side feature at its own height; any two types differ in at least
+  two of these cues (`STYLE_CUES`). The type is told by shape and texture, never by a
+  grey level;
 - per instance and episode (`draw_look`, at reset): shade 60-220 and texture contrast
   drawn from one distribution for every type, the texture's phase, and a continuous
   yaw of the object (so the viewpoint is continuous, not four sprites);
@@ -28,6 +29,8 @@ which keeps 1024 environments at 16x16 patches fast on a CPU.
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import jax
 import jax.numpy as jnp
@@ -36,29 +39,40 @@ from roma_jax.env import objects as O
 from roma_jax.env.types import LOOK_DIM
 
 
+# The cues a type is told by, each with values a 16x16 crop keeps apart under the
+# viewpoint, distance and box jitter (the back view mirrors x, so a 45 and a 135 degree
+# texture look alike, and the view's width and pitch stretch the aspect by up to 1.8x):
+# (values, weight in the distance between two types).
+STYLE_CUES = dict(
+    exponent=((1.0, 2.0, 8.0), 1.0),            # diamond, ellipse, box
+    hole=((0.0, 0.55), 1.0),                     # hole's half-width, fraction of the object's
+    angle=((0.0, 90.0, 45.0), 1.0),              # texture orientation, degrees
+    freq=((1.0, 2.5), 0.7),                      # texture cycles across the object
+    aspect=((0.6, 1.6), 0.5),                    # height / width
+    feature_y=((-0.35, 0.0, 0.35), 0.5))         # side feature's height, object frame
+MIN_STYLE_DISTANCE = 1.5   # any two types differ in a strong cue and another, or in three
+
+
 def _type_styles() -> np.ndarray:
-  """[NUM_TYPES, 6]: exponent p, aspect (height / width), hole, texture angle (rad),
-  texture frequency (cycles per half-width), side-feature height. Unique per type."""
-  exps = (1.0, 2.0, 4.0, 8.0)        # diamond, ellipse, rounded box, box
-  aspects = (0.55, 0.8, 1.0, 1.25, 1.6)
-  holes = (0.0, 0.35)
-  angles = np.deg2rad((0.0, 45.0, 90.0, 135.0))
-  freqs = (1.2, 2.4)
-  combos = [(e, a, h, g, f) for e in exps for a in aspects for h in holes
-            for g in angles for f in freqs]
+  """[NUM_TYPES, 6]: exponent p, aspect (height / width), hole (threshold on
+  |x|^p + |y|^p), texture angle (rad), texture frequency (cycles across the object),
+  side-feature height. Any two types are MIN_STYLE_DISTANCE apart in STYLE_CUES."""
+  values = [v for v, _ in STYLE_CUES.values()]
+  weight = np.array([w for _, w in STYLE_CUES.values()])
+  codes = np.array(list(itertools.product(*[range(len(v)) for v in values])))
   rng = np.random.default_rng(66)
-  # Spread the types over silhouettes first: 40 distinct (p, aspect, hole) shapes, one
-  # per type.
-  shapes = [(e, a, h) for e in exps for a in aspects for h in holes]
-  order = list(rng.permutation(len(shapes)))
   picked = []
-  for t in range(O.NUM_TYPES):
-    e, a, h = shapes[order[t % len(shapes)]]
-    used = {(c[3], c[4]) for c in picked if c[:3] == (e, a, h)}
-    options = [c for c in combos if c[:3] == (e, a, h) and (c[3], c[4]) not in used]
-    picked.append(options[rng.integers(len(options))])
-  feature_y = rng.uniform(-0.4, 0.4, O.NUM_TYPES)
-  return np.array([c + (fy,) for c, fy in zip(picked, feature_y)], np.float32)
+  for i in rng.permutation(len(codes)):     # greedy; seed 66 fills all 32 at once
+    if all(((codes[i] != codes[j]) * weight).sum() >= MIN_STYLE_DISTANCE for j in picked):
+      picked.append(i)
+    if len(picked) == O.NUM_TYPES:
+      break
+  assert len(picked) == O.NUM_TYPES, "STYLE_CUES cannot keep the types apart"
+  rows = []
+  for i in picked:
+    e, h, g, f, a, fy = (v[c] for v, c in zip(values, codes[i]))
+    rows.append((e, a, h ** e if h > 0 else 0.0, np.deg2rad(g), f, fy))
+  return np.array(rows, np.float32)
 
 
 STYLES = _type_styles()
