@@ -1,4 +1,6 @@
-"""Losses of ROMA: Double DQN (eq. 1) and the contrastive object model (eqs. 6, 12-14).
+"""Losses of ROMA: Double DQN (eq. 1), the contrastive object model (eqs. 6, 12-14) and
+the paper's baselines' auxiliary losses (App. C.2: scene model eqs. 15-17, beta-VAEs eqs.
+18-19, OCN eq. 20).
 
 Pure functions of arrays (no Flax), batched over a leading batch axis B.
 """
@@ -214,4 +216,130 @@ def contrastive_object_loss(F, z_t, z_next, mask_t, mask_next, is_interaction, k
       forecast_error=jax.lax.stop_gradient(jnp.where(anchor, forecast_error, 0.0)),
       scores=raw_scores,
   )
+  return loss, aux
+
+
+# ---------------------------------------------------------------------------------------
+# The paper's baselines' auxiliary losses (App. C.2, eqs. 15-20; issue 67).
+
+
+def _weighted_mean(per_item, valid, weights):
+  """sum(w * l) / sum(w) over the valid items (as double_dqn_loss); 0 if none.
+  per_item, valid [B, ...]; weights [B] or None."""
+  w = jnp.ones(valid.shape[:1], jnp.float32) if weights is None else weights
+  w = jnp.where(valid, jnp.reshape(w.astype(jnp.float32), (-1,) + (1,) * (valid.ndim - 1)),
+                0.0)
+  total = jnp.sum(w)
+  return jnp.sum(w * jnp.where(valid, per_item, 0.0)) / jnp.where(total > 0, total, 1.0)
+
+
+def scene_contrastive_loss(F, z_next, key, tau, clip: Optional[float] = 85.0,
+                           num_negatives: int = 20, negative_index=None, weights=None,
+                           valid=None, kernel: str = "dot"):
+  """The Scene Model's CPC loss (eqs. 15-17) -> (loss, aux).
+
+  F [B, D]: f_model^kappa([z_t^kappa, z_t^a]) (eq. 17); z_next [B, D]: the next step's
+  ego encodings z_{t+1}^ego. The positive of transition b is z_next[b]; its K negatives
+  are other valid transitions' next encodings, drawn uniformly with replacement from the
+  batch (the sample itself excluded). As eq. 12 for the object model, -log p (eq. 16) is
+  log(1 + sum_k exp(min((F.z_k^- - F.z_+) / tau, clip))) (Table 3: m = 85, K = 20).
+  `negative_index` [B, K] overrides the draw; `valid` [B] masks transitions out (as
+  anchors and as negatives);
+  `weights` [B]: per-transition weights (self-normalised mean). `kernel` as in
+  contrastive_object_loss.
+  aux: scores [B, K] (before the clip), negative_index, accuracy (share of transitions
+  whose positive outscores every negative).
+  """
+  if kernel not in MODEL_KERNELS:
+    raise ValueError(f"Unknown model_kernel {kernel!r}; valid: {', '.join(MODEL_KERNELS)}")
+  batch = F.shape[0]
+  valid = jnp.ones((batch,), bool) if valid is None else valid.astype(bool)
+  if negative_index is None:  # uniform over the other valid transitions (one pool of B)
+    own = jnp.arange(batch, dtype=jnp.int32)[None]
+    negative_index = sample_negative_indices(key, valid[None], own, num_negatives)[0][0]
+  usable = valid[negative_index] & (negative_index != jnp.arange(batch)[:, None])
+  # Invalid transitions are zeroed first, so garbage there (even NaN) reaches neither the
+  # value nor the gradient, also as another transition's negative.
+  F = jnp.where(valid[:, None], F, 0.0)
+  z_next = jnp.where(valid[:, None], z_next, 0.0)
+  if kernel == "cosine":
+    unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), COSINE_EPS)
+    F, z_next = unit(F), unit(z_next)
+  positive = jnp.sum(F * z_next, -1)                                   # F.z_+  [B]
+  negative = jnp.einsum("bd,bkd->bk", F, z_next[negative_index])       # F.z_k^- [B, K]
+  scores = (negative - positive[:, None]) / tau
+  capped = scores if clip is None else jnp.minimum(scores, clip)
+  capped = jnp.where(usable, capped, -jnp.inf)   # none usable (one valid sample): log(1) = 0
+  per_item = jax.nn.logsumexp(
+      jnp.concatenate([jnp.zeros((batch, 1), scores.dtype), capped], -1), axis=-1)
+  loss = _weighted_mean(per_item, valid, weights)
+  aux = dict(scores=scores, negative_index=negative_index,
+             accuracy=_weighted_mean(jnp.all((scores < 0) | ~usable, -1).astype(jnp.float32),
+                                     valid, None))
+  return loss, aux
+
+
+def gaussian_kl(mean, log_std):
+  """KL(N(mean, exp(log_std)^2) || N(0, I)), summed over the last axis."""
+  var = jnp.exp(2.0 * log_std)
+  return 0.5 * jnp.sum(var + mean ** 2 - 1.0 - 2.0 * log_std, axis=-1)
+
+
+def beta_vae_loss(reconstruction, target, mean, log_std, beta_kl, mask=None,
+                  weights=None):
+  """The beta-VAE loss of the Object (eq. 18) and Scene (eq. 19) beta-VAEs -> (loss, aux).
+
+  Per image: ||f_recon(z) - x||^2 + beta_kl KL(q(z | x) || N(0, I)), with q a diagonal
+  gaussian of mean `mean` (the agent's encoding z) and log standard deviation `log_std`.
+  (Eqs. 18-19 print "- beta_kl KL"; the beta-VAE of Higgins et al., which they cite, adds
+  it: a subtracted KL would reward an unbounded posterior, so it is read as a sign slip.)
+  Object VAE: reconstruction, target [B, N, ...image], mean, log_std [B, N, D], mask
+  [B, N]: the sum over the visible patches of eq. 18, then the mean over transitions.
+  Scene VAE: [B, ...image], [B, D] and mask None (one image a transition).
+  Images are compared as given (the caller scales uint8 pixels, e.g. to [0, 1]).
+  `weights` [B]: per-transition weights (self-normalised mean).
+  aux: reconstruction (squared error per image, mean over images), kl (per image).
+  """
+  lead = mean.shape[:-1]                                   # [B] or [B, N]
+  mask = jnp.ones(lead, bool) if mask is None else mask.astype(bool)
+  err = jnp.reshape((reconstruction - target) ** 2, lead + (-1,)).sum(-1)
+  kl = gaussian_kl(mean, log_std)
+  err, kl = jnp.where(mask, err, 0.0), jnp.where(mask, kl, 0.0)
+  per_image = err + beta_kl * kl
+  per_item = per_image.reshape(lead[0], -1).sum(-1)        # eq. 18: sum over visible i
+  valid = jnp.ones(lead[:1], bool)
+  loss = _weighted_mean(per_item, valid, weights)
+  images = jnp.maximum(jnp.sum(mask.astype(jnp.float32)), 1.0)
+  aux = dict(reconstruction=jnp.sum(err) / images, kl=jnp.sum(kl) / images)
+  return loss, aux
+
+
+def ocn_loss(z_t, z_next, mask_t, mask_next, tau, weights=None):
+  """The Object-Contrastive Network's n-tuplet loss with a temperature (eq. 20) -> (loss, aux).
+
+  z_t, z_next [B, N, D]: object encodings at t and t+1; mask_t, mask_next [B, N]. Each
+  valid slot of t is an anchor f = z_t^{o,i} (when its next step has a valid slot); its
+  positive f^+ is the valid next-step encoding nearest in L2 (Pirk et al.: the choice
+  carries no gradient), its negatives every other valid next-step encoding of the same
+  transition; -log softmax of f.f' / tau at the positive. An anchor whose next step has
+  one valid slot only scores log(1) = 0. Mean over anchors (weighted by `weights` [B]).
+  aux: positive_index [B, N] (-1 where no anchor), num_anchors.
+  """
+  mask_t, mask_next = mask_t.astype(bool), mask_next.astype(bool)
+  anchor = mask_t & jnp.any(mask_next, -1, keepdims=True)
+  z_t = jnp.where(mask_t[..., None], z_t, 0.0)
+  z_next = jnp.where(mask_next[..., None], z_next, 0.0)
+  a, b = jax.lax.stop_gradient(z_t), jax.lax.stop_gradient(z_next)
+  dist = (jnp.sum(a ** 2, -1)[..., :, None] + jnp.sum(b ** 2, -1)[..., None, :]
+          - 2.0 * jnp.einsum("bnd,bmd->bnm", a, b))
+  dist = jnp.where(mask_next[:, None, :], dist, jnp.inf)
+  positive_index = jnp.argmin(dist, -1).astype(jnp.int32)                # [B, N]
+  logits = jnp.einsum("bnd,bmd->bnm", z_t, z_next) / tau
+  logits = jnp.where(mask_next[:, None, :], logits, -jnp.inf)
+  positive = jnp.take_along_axis(logits, positive_index[..., None], -1)[..., 0]
+  per_anchor = jax.nn.logsumexp(jnp.where(anchor[..., None], logits, 0.0), -1) - jnp.where(
+      anchor, positive, 0.0)
+  loss = _weighted_mean(per_anchor, anchor, weights)
+  aux = dict(positive_index=jnp.where(anchor, positive_index, -1),
+             num_anchors=jnp.sum(anchor.astype(jnp.float32)))
   return loss, aux
