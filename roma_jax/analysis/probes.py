@@ -423,6 +423,14 @@ def draw_rows(key, num_rows: int, sampler, batch_size: int, balanced: bool):
   return order[starts[c] + jnp.minimum(within, counts[c] - 1)]
 
 
+def score_head(category_logits, test: PatchDataset) -> dict:
+  """A supervised model's own category head on `test`: accuracy, mAP and per-type AP."""
+  logits = _log_softmax(category_logits(test.patches))
+  return dict(accuracy=accuracy(logits, test.category),
+              map=mean_average_precision(logits, test.category),
+              per_class=per_class_average_precision(logits, test.category))
+
+
 @functools.partial(jax.jit, static_argnames=("model", "tx", "steps", "batch_size",
                                              "balanced"))
 def _train_chunk(params, opt_state, x, y_cat, y_state, w_state, sampler, key, model, tx,
@@ -532,10 +540,9 @@ def probe_all(train: PatchDataset, test: PatchDataset, network_preset: str = "cp
     else:
       encoder = SmallCNN() if name == "supervised CNN" else PixelMLP()
       maps, info = train_supervised(encoder, train, supervised, seed=seed)
-      logits = _log_softmax(info.pop("category_logits")(test.patches))
+      head = score_head(info.pop("category_logits"), test)
       extra.update(training={k: v for k, v in info.items() if k != "history"},
-                   head_category_accuracy=accuracy(logits, test.category),
-                   head_category_map=mean_average_precision(logits, test.category))
+                   head_category_accuracy=head["accuracy"], head_category_map=head["map"])
     train_x, test_x = maps(train.patches), maps(test.patches)
     if train_x.reshape(len(train_x), -1).shape[1] == 0:
       results[name] = dict(error="the encoder gives no features at this patch size")

@@ -71,7 +71,7 @@ def _type_styles() -> np.ndarray:
   rows = []
   for i in picked:
     e, h, g, f, a, fy = (v[c] for v, c in zip(values, codes[i]))
-    rows.append((e, a, h ** e if h > 0 else 0.0, np.deg2rad(g), f, fy))
+    rows.append((e, a, h ** e, np.deg2rad(g), f, fy))   # hole: threshold on r
   return np.array(rows, np.float32)
 
 

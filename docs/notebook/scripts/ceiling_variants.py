@@ -42,11 +42,10 @@ def main(episodes: int, variants: list[str]) -> None:
     start = time.time()
     _, info = probes.train_supervised(probes.SmallCNN(**cnn), train,
                                       probes.SupervisedConfig(**sup), seed=0)
-    logits = probes._log_softmax(info["category_logits"](test.patches))
-    per = probes.per_class_average_precision(logits, test.category)
-    worst = sorted(per.items(), key=lambda kv: kv[1])[:6]
-    print(f"{name}: head mAP {probes.mean_average_precision(logits, test.category):.3f}, "
-          f"accuracy {probes.accuracy(logits, test.category):.3f}; {info['steps']} steps, "
+    head = probes.score_head(info["category_logits"], test)
+    worst = sorted(head["per_class"].items(), key=lambda kv: kv[1])[:6]
+    print(f"{name}: head mAP {head['map']:.3f}, "
+          f"accuracy {head['accuracy']:.3f}; {info['steps']} steps, "
           f"best at {info['best_step']}, stopped by {info['stopped']}; "
           f"{time.time() - start:.0f} s; weakest "
           + ", ".join(f"{O.type_names()[c]} {a:.2f}" for c, a in worst), flush=True)
